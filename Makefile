@@ -1,0 +1,41 @@
+# Every target is self-sufficient on a fresh machine: it runs `setup` first (idempotent).
+PY_SYS    ?= python3
+VENV      := .venv
+PY        := $(VENV)/bin/python
+PROFILE   ?= quick
+SUITE     ?= suites/quick.yaml
+GRID      ?= suites/ablations/arps.yaml
+RESULTS   ?= results
+STAMP     := $(VENV)/.installed
+
+.PHONY: setup setup-system test test-slow lint ablation-table bench clean
+
+setup: setup-system $(STAMP)
+
+setup-system:
+	bash scripts/setup_system.sh
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PY_SYS) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest -q
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+lint: setup
+	$(VENV)/bin/ruff check bench models tests
+
+ablation-table: setup
+	$(VENV)/bin/perturbation-suite run $(GRID) --profile $(PROFILE) --suite $(SUITE) --results $(RESULTS)
+	$(VENV)/bin/perturbation-suite table --results $(RESULTS) --out $(RESULTS) --reference
+
+bench: setup
+	$(VENV)/bin/perturbation-suite benchmark all
+
+clean:
+	rm -rf $(VENV) *.egg-info
