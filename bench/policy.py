@@ -1,0 +1,40 @@
+"""The one policy interface the rollout engine serves: observation + instruction in, chunk out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+
+@dataclass
+class Observation:
+    """What a policy sees at a query.
+
+    Attributes:
+        images: camera name -> uint8 image [H, W, 3]; names are "third_person" and "wrist". The
+            third-person image carries any perturbation of the variant (camera, light, noise...).
+        proprio: float32 [P] = arm joint positions (7), end-effector position (3) and quaternion
+            (wxyz, 4), gripper opening (1).
+        instruction: the (possibly rewritten) task instruction.
+        privileged: simulator state for the scripted expert only (object, goal and TCP poses).
+    """
+
+    images: dict[str, np.ndarray]
+    proprio: np.ndarray
+    instruction: str
+    privileged: dict[str, Any] = field(default_factory=dict)
+
+
+class Policy(Protocol):
+    """Anything that maps an observation to a chunk of actions in the env's control mode."""
+
+    name: str
+    needs_images: bool  # False for privileged policies: the engine then skips rendering
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        """Called at the start of every episode."""
+
+    def act(self, obs: Observation) -> np.ndarray:
+        """Returns float32 [chunk, A] actions in the env's action units."""
