@@ -1,0 +1,246 @@
+# Generated structure, hand-edited values. See README.md for every parameter and its range.
+name: maniskill_plus
+description: 'LIBERO-Plus-style suite on four ManiSkill3 tabletop tasks: in-domain split and seven perturbation
+  categories at five graded levels.'
+seed: 0
+cameras:
+  third_person:
+    width: 128
+    height: 128
+  wrist:
+    width: 128
+    height: 128
+tasks:
+  PickCube-v1:
+    instruction: pick up the red cube and lift it to the green target
+    max_episode_steps: 80
+    control_mode: pd_ee_delta_pos
+    language_bank:
+      synonym:
+      - grab the red block and raise it to the green marker
+      - take the red cube and lift it up to the green point
+      reordered:
+      - to the green target, lift the red cube after picking it up
+      - 'the red cube: pick it up and bring it to the green target'
+      verbose:
+      - please carefully reach for the red cube on the table, grasp it and lift it until it reaches the green target
+      - move the gripper to the red cube, close it around the cube and carry the cube up to the green target
+      indirect:
+      - the red cube belongs where the green target is floating
+      - the green target is waiting for the red cube to be held there
+      terse:
+      - red cube to green target
+      - lift red cube
+  PushCube-v1:
+    instruction: push the red cube to the goal region
+    max_episode_steps: 60
+    control_mode: pd_ee_delta_pos
+    language_bank:
+      synonym:
+      - shove the red block to the target area
+      - slide the red cube onto the goal zone
+      reordered:
+      - to the goal region, push the red cube
+      - the goal region is where you push the red cube
+      verbose:
+      - please move the gripper behind the red cube and push it forward along the table until it sits on the goal
+        region
+      - without lifting it, slide the red cube over the table surface into the goal region
+      indirect:
+      - the red cube should end up on the goal region
+      - the goal region looks empty without the red cube on it
+      terse:
+      - red cube to goal
+      - push red cube
+  PullCube-v1:
+    instruction: pull the red cube back to the goal region
+    max_episode_steps: 60
+    control_mode: pd_ee_delta_pos
+    language_bank:
+      synonym:
+      - drag the red block back to the target area
+      - draw the red cube toward the goal zone
+      reordered:
+      - back to the goal region, pull the red cube
+      - the goal region is where you pull the red cube back to
+      verbose:
+      - please reach beyond the red cube and pull it back along the table toward the robot until it is on the goal
+        region
+      - place the gripper on the far side of the red cube and drag it back into the goal region
+      indirect:
+      - the red cube should come back to rest on the goal region
+      - the goal region behind the red cube needs the cube on it
+      terse:
+      - pull red cube
+      - red cube back to goal
+  StackCube-v1:
+    instruction: stack the red cube on top of the green cube
+    max_episode_steps: 120
+    control_mode: pd_ee_delta_pos
+    language_bank:
+      synonym:
+      - put the red block on top of the green block
+      - place the red cube onto the green cube
+      reordered:
+      - on top of the green cube, stack the red cube
+      - the green cube gets the red cube stacked on top
+      verbose:
+      - please pick up the red cube, carry it over the green cube and set it down gently on top of it
+      - grasp the red cube, lift it above the green cube and release it so that it rests on the green cube
+      indirect:
+      - the green cube should end up under the red cube
+      - a tower with the red cube above the green cube is wanted
+      terse:
+      - red on green
+      - stack red cube
+in_domain:
+  episodes: 50
+  seed_start: 0
+  train_seed_start: 1000000
+categories:
+  camera:
+    variants_per_level: 10
+    levels:
+    - azimuth_deg: 10
+      elevation_deg: 5
+      distance_scale: 1.15
+      yaw_deg: 2
+      pitch_deg: 2
+      fov_deg: 0
+    - azimuth_deg: 20
+      elevation_deg: 10
+      distance_scale: 1.3
+      yaw_deg: 4
+      pitch_deg: 4
+      fov_deg: 5
+    - azimuth_deg: 35
+      elevation_deg: 15
+      distance_scale: 1.5
+      yaw_deg: 6
+      pitch_deg: 6
+      fov_deg: 10
+    - azimuth_deg: 50
+      elevation_deg: 20
+      distance_scale: 1.75
+      yaw_deg: 8
+      pitch_deg: 8
+      fov_deg: 15
+    - azimuth_deg: 70
+      elevation_deg: 30
+      distance_scale: 2.0
+      yaw_deg: 10
+      pitch_deg: 10
+      fov_deg: 20
+  robot:
+    variants_per_level: 10
+    levels:
+    - joint_offset_norm: 0.1
+    - joint_offset_norm: 0.2
+    - joint_offset_norm: 0.3
+    - joint_offset_norm: 0.4
+    - joint_offset_norm: 0.5
+  language:
+    variants_per_level: 10
+    levels:
+    - style: synonym
+    - style: reordered
+    - style: verbose
+    - style: indirect
+    - style: terse
+  light:
+    variants_per_level: 10
+    levels:
+    - ambient: 0.2
+      intensity: 0.7
+      direction_deg: 20
+      color_shift: 0.1
+      shadows: true
+    - ambient: 0.6
+      intensity: 1.6
+      direction_deg: 35
+      color_shift: 0.25
+      shadows: true
+    - ambient: 0.1
+      intensity: 0.4
+      direction_deg: 50
+      color_shift: 0.4
+      shadows: true
+    - ambient: 1.0
+      intensity: 2.5
+      direction_deg: 65
+      color_shift: 0.6
+      shadows: false
+    - ambient: 0.05
+      intensity: 0.2
+      direction_deg: 80
+      color_shift: 0.8
+      shadows: false
+  background:
+    variants_per_level: 10
+    levels:
+    - table_texture: solid
+      floor_texture: solid
+      color_distance: 0.3
+    - table_texture: stripes
+      floor_texture: solid
+      color_distance: 0.5
+    - table_texture: checker
+      floor_texture: noise
+      color_distance: 0.6
+    - table_texture: noise
+      floor_texture: checker
+      color_distance: 0.8
+    - table_texture: wood
+      floor_texture: stripes
+      color_distance: 1.0
+  noise:
+    variants_per_level: 10
+    levels:
+    - kinds:
+      - gaussian_noise
+      - gaussian_blur
+      - motion_blur
+      - fog
+      - jpeg
+      severity: 1
+    - kinds:
+      - gaussian_noise
+      - gaussian_blur
+      - motion_blur
+      - fog
+      - jpeg
+      severity: 2
+    - kinds:
+      - gaussian_noise
+      - gaussian_blur
+      - motion_blur
+      - fog
+      - jpeg
+      severity: 3
+    - kinds:
+      - gaussian_noise
+      - gaussian_blur
+      - motion_blur
+      - fog
+      - jpeg
+      severity: 4
+    - kinds:
+      - gaussian_noise
+      - gaussian_blur
+      - motion_blur
+      - fog
+      - jpeg
+      severity: 5
+  layout:
+    variants_per_level: 10
+    levels:
+    - target_displacement_cm: 1
+      distractors: 1
+    - target_displacement_cm: 2
+      distractors: 2
+    - target_displacement_cm: 3
+      distractors: 3
+    - target_displacement_cm: 4
+      distractors: 4
+    - target_displacement_cm: 5
+      distractors: 5
