@@ -1,0 +1,124 @@
+"""Pre-norm transformer blocks on `F.scaled_dot_product_attention` (several times faster on CPU
+than `nn.TransformerEncoder` at these sizes)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+KV = tuple[torch.Tensor, torch.Tensor]
+
+
+def split_heads(x: torch.Tensor, heads: int) -> torch.Tensor:
+    """[B, N, D] -> [B, heads, N, D / heads]."""
+    b, n, d = x.shape
+    return x.view(b, n, heads, d // heads).transpose(1, 2)
+
+
+def merge_heads(x: torch.Tensor) -> torch.Tensor:
+    b, h, n, dh = x.shape
+    return x.transpose(1, 2).reshape(b, n, h * dh)
+
+
+class SelfAttention(nn.Module):
+    def __init__(self, width: int, heads: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(width, 3 * width)
+        self.out = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """mask: bool [N, N], True where a query may attend to a key."""
+        q, k, v = (split_heads(part, self.heads) for part in self.qkv(x).chunk(3, dim=-1))
+        return self.out(merge_heads(F.scaled_dot_product_attention(q, k, v, attn_mask=mask)))
+
+
+class CrossAttention(nn.Module):
+    """Queries from x, keys and values from a context of another width."""
+
+    def __init__(self, width: int, context_width: int, heads: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.q = nn.Linear(width, width)
+        self.kv = nn.Linear(context_width, 2 * width)
+        self.out = nn.Linear(width, width)
+
+    def keys_values(self, context: torch.Tensor) -> KV:
+        """Projects the context once; reusable across calls (e.g. every denoising step)."""
+        k, v = self.kv(context).chunk(2, dim=-1)
+        return split_heads(k, self.heads), split_heads(v, self.heads)
+
+    def forward(self, x: torch.Tensor, kv: KV) -> torch.Tensor:
+        q = split_heads(self.q(x), self.heads)
+        return self.out(merge_heads(F.scaled_dot_product_attention(q, *kv)))
+
+
+class MLP(nn.Sequential):
+    def __init__(self, width: int, ratio: int) -> None:
+        super().__init__(nn.Linear(width, ratio * width), nn.GELU(), nn.Linear(ratio * width, width))
+
+
+class SelfBlock(nn.Module):
+    """Self-attention then MLP (the video expert's block)."""
+
+    def __init__(self, width: int, heads: int, mlp_ratio: int) -> None:
+        super().__init__()
+        self.norm1, self.norm2 = nn.LayerNorm(width), nn.LayerNorm(width)
+        self.attn = SelfAttention(width, heads)
+        self.mlp = MLP(width, mlp_ratio)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.attn(self.norm1(x), mask)
+        return x + self.mlp(self.norm2(x))
+
+
+class CrossBlock(nn.Module):
+    """Unmasked self-attention, cross-attention to a context, then MLP (the state predictor's,
+    the decoding heads' and the action expert's block)."""
+
+    def __init__(
+        self, width: int, context_width: int, heads: int, mlp_ratio: int, self_attn: bool = True
+    ) -> None:
+        super().__init__()
+        self.self_attn = SelfAttention(width, heads) if self_attn else None
+        self.norm_self = nn.LayerNorm(width) if self_attn else None
+        self.norm_cross = nn.LayerNorm(width)
+        self.norm_context = nn.LayerNorm(context_width)
+        self.cross = CrossAttention(width, context_width, heads)
+        self.norm_mlp = nn.LayerNorm(width)
+        self.mlp = MLP(width, mlp_ratio)
+
+    def context_kv(self, context: torch.Tensor) -> KV:
+        return self.cross.keys_values(self.norm_context(context))
+
+    def forward(
+        self, x: torch.Tensor, context: torch.Tensor | None = None, kv: KV | None = None
+    ) -> torch.Tensor:
+        """Give either the context or its precomputed `context_kv`."""
+        if self.self_attn is not None:
+            x = x + self.self_attn(self.norm_self(x))
+        x = x + self.cross(self.norm_cross(x), kv if kv is not None else self.context_kv(context))
+        return x + self.mlp(self.norm_mlp(x))
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10_000.0) -> torch.Tensor:
+    """Sinusoidal embedding of flow times t in [0, 1] (scaled to [0, 1000] like DiT)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=t.device) / half)
+    args = 1000.0 * t.float()[:, None] * freqs[None]
+    return torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+
+
+class TimeEmbedding(nn.Module):
+    """Flow time -> width, through a sinusoidal code and a small MLP."""
+
+    def __init__(self, width: int, code_dim: int = 64) -> None:
+        super().__init__()
+        self.code_dim = code_dim
+        self.mlp = nn.Sequential(nn.Linear(code_dim, width), nn.SiLU(), nn.Linear(width, width))
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mlp(timestep_embedding(t, self.code_dim))

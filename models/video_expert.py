@@ -1,0 +1,95 @@
+"""The video expert: a transformer over [instruction | current latent | future latents] trained by
+flow matching to denoise the future latent times.
+
+The first-frame-causal mask lets the instruction token and the current latent tokens attend only
+to each other, so the current tokens' hidden states never depend on the future latents. At
+inference the future tokens are therefore simply omitted, and only layers 1..l run.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from models.blocks import SelfBlock, TimeEmbedding
+from models.config import NUM_LATENT_TIMES, TOKENS_PER_TIME, PolicyConfig
+
+TEXT_TOKENS = 1
+PREFIX = TEXT_TOKENS + TOKENS_PER_TIME  # tokens of the clean first frame: instruction + current
+
+
+def first_frame_causal_mask(future_tokens: int, device: torch.device | None = None) -> torch.Tensor:
+    """bool [N, N], True where a query may attend to a key: the prefix sees only the prefix,
+    the future tokens see everything."""
+    n = PREFIX + future_tokens
+    mask = torch.ones(n, n, dtype=torch.bool, device=device)
+    mask[:PREFIX, PREFIX:] = False
+    return mask
+
+
+class VideoExpert(nn.Module):
+    """With `inference_only`, only the first `cfg.feature_layer` blocks and nothing of the video
+    loss are built."""
+
+    def __init__(self, cfg: PolicyConfig, inference_only: bool = False) -> None:
+        super().__init__()
+        self.cfg = cfg
+        w = cfg.width
+        self.latent_in = nn.Linear(cfg.latent_dim, w)
+        self.text_in = nn.Linear(cfg.text_dim, w)
+        self.pos = nn.Parameter(torch.randn(TOKENS_PER_TIME, w) * 0.02)
+        self.time_slot = nn.Parameter(torch.randn(NUM_LATENT_TIMES, w) * 0.02)
+        depth = cfg.feature_layer if inference_only else cfg.video_layers
+        self.blocks = nn.ModuleList(SelfBlock(w, cfg.heads, cfg.mlp_ratio) for _ in range(depth))
+        if not inference_only:
+            self.flow_time = TimeEmbedding(w)
+            self.out_norm = nn.LayerNorm(w)
+            self.out_proj = nn.Linear(w, cfg.latent_dim)
+
+    def _prefix(self, current: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        tokens = self.latent_in(current) + self.pos + self.time_slot[0]
+        return torch.cat([self.text_in(text)[:, None], tokens], dim=1)
+
+    def encode_current(self, current: torch.Tensor, text: torch.Tensor, layers: int) -> torch.Tensor:
+        """Hidden states of the current latent tokens after `layers` blocks, running nothing
+        else. current: [B, 128, C]; text: [B, text_dim] -> [B, 128, width]."""
+        if not 1 <= layers <= len(self.blocks):
+            raise ValueError(f"layers: expected 1..{len(self.blocks)}, got {layers}")
+        x = self._prefix(current, text)
+        for block in self.blocks[:layers]:
+            x = block(x)
+        return x[:, TEXT_TOKENS:]
+
+    def forward_train(
+        self,
+        current: torch.Tensor,
+        future_noisy: torch.Tensor,
+        flow_t: torch.Tensor,
+        text: torch.Tensor,
+        capture_layer: int,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Full-depth pass over the whole clip.
+
+        Args:
+            current: clean current latent [B, 128, C].
+            future_noisy: noised future latents [B, 2 * 128, C] (h=1 then h=2).
+            flow_t: flow time of each sample [B].
+            text: instruction embedding [B, text_dim].
+            capture_layer: 1-based layer whose current-token hidden states are returned.
+
+        Returns:
+            (H_t at `capture_layer` [B, 128, width], predicted velocity of the future [B, 256, C]).
+        """
+        b = current.shape[0]
+        slots = self.time_slot[1:].repeat_interleave(TOKENS_PER_TIME, dim=0)
+        future = self.latent_in(future_noisy) + self.pos.repeat(2, 1) + slots
+        future = future + self.flow_time(flow_t)[:, None]
+        x = torch.cat([self._prefix(current, text), future], dim=1)
+        mask = first_frame_causal_mask(future.shape[1], device=x.device)
+        captured = None
+        for index, block in enumerate(self.blocks, start=1):
+            x = block(x, mask)
+            if index == capture_layer:
+                captured = x[:, TEXT_TOKENS:PREFIX]
+        assert captured is not None and captured.shape[0] == b
+        return captured, self.out_proj(self.out_norm(x[:, PREFIX:]))

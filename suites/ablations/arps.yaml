@@ -1,0 +1,74 @@
+# The ARPS ablation grid (Tables 4 and 9 of the ARPS report): the default ARPS configuration, then
+# one change at a time from it along each axis, the Fast-WAM-style baseline and the scripted-expert
+# oracle. `perturbation-suite run suites/ablations/arps.yaml` trains and evaluates every row;
+# `perturbation-suite table` writes the table. docs/orchestration.md describes every field.
+#
+# Row names follow the report's; `report_row` names the report row a row stands in for where the
+# two differ (offline teachers replace the published ones, layer `last` replaces layer 30).
+description: ARPS ablations, one switch at a time from the default.
+
+suite: suites/quick.yaml   # overridden by --suite
+profile: quick             # overridden by --profile (quick | mini | paper)
+
+# Training seeds; every trained row is trained and evaluated once per seed.
+seeds:
+  quick: [0]
+  mini: [0]
+  paper: [0, 1, 2]
+
+# Scripted-expert demonstrations collected once per profile and shared by every trained row.
+demos:
+  episodes_per_task: {quick: 10, mini: 50, paper: 200}
+  workers: 2
+
+eval:
+  workers: 1          # rollout processes per evaluation job
+  categories: null    # null: in-domain and every category of the suite
+  clean_arm: true     # also roll out each variant's clean twin (paired comparisons)
+
+# The default ARPS configuration. The report's default teacher is V-JEPA2; it needs published
+# weights, so the grid uses `jepa-mini`, a small video-JEPA teacher trained offline on the demos,
+# in its place (set `teacher: vjepa2` with local weights for the published one).
+defaults:
+  interface: arps
+  teacher: jepa-mini
+  num_state_tokens: 32        # M, split evenly over the horizons h = 1, 2
+  extract_layer: mid          # half depth (the report's l = 15 of 30)
+  future_target: both         # h = {1, 2}
+  state_loss: both            # absolute + temporal difference
+  detach_predictor_input: false
+  video_loss_weight: 1.0
+
+# axis -> variants; each variant is a row name plus the switches it changes from the defaults.
+axes:
+  teacher:
+    - {name: teacher_none, teacher: none}
+    - {name: teacher_dino-mini, teacher: dino-mini, report_row: teacher_dinov2}
+    - {name: teacher_geom-mini, teacher: geom-mini, report_row: teacher_vggt}
+  state_capacity:
+    - {name: states_16, num_state_tokens: 16}
+    - {name: states_64, num_state_tokens: 64}
+    - {name: states_128, num_state_tokens: 128}
+  extraction_layer:
+    - {name: layer_1, extract_layer: 1}
+    - {name: layer_last, extract_layer: last, report_row: layer_30}
+  future_target:
+    - {name: present_only, future_target: present}
+    - {name: near_future_only, future_target: near}
+  state_loss:
+    - {name: delta_only, state_loss: delta}
+    - {name: absolute_only, state_loss: abs}
+  gradient:
+    - {name: detach_video, detach_predictor_input: true}
+  objective:
+    - {name: no_video_loss, video_loss_weight: 0.0}
+  interface:
+    - {name: jepa_dense, interface: jepa_dense}
+
+# Cartesian products of axes (each combination becomes a row named `a+b`), e.g.
+#   products: [[teacher, state_capacity]]
+products: []
+
+baselines:
+  - {name: fast_wam, axis: baseline, interface: fast_wam, teacher: none}
+  - {name: oracle, axis: reference, policy: expert}   # the scripted expert, no training
