@@ -86,6 +86,8 @@ class Row:
     """`expert` or `random` for rows evaluated without training, else None (a trained row)."""
     report_row: str | None = None
     """The row of the ARPS report this row stands in for (`reference/arps_report.yaml`), if any."""
+    source: str = ""
+    """Where the row is defined in the grid file (e.g. `axes.state_capacity[0]`), for errors."""
 
     @property
     def trained(self) -> bool:
@@ -137,7 +139,7 @@ class Grid:
 
     def rows(self) -> list[Row]:
         """Every table row: the default, each axis variant, the products, then the baselines."""
-        rows = [Row(DEFAULT_ROW, DEFAULT_ROW, {}, dict(self.defaults))]
+        rows = [Row(DEFAULT_ROW, DEFAULT_ROW, {}, dict(self.defaults), source="defaults")]
         for variants in self.axes.values():
             rows.extend(variants)
         for group in self.products:
@@ -162,6 +164,7 @@ class Grid:
 
     def _product_rows(self, group: tuple[str, ...]) -> list[Row]:
         rows = []
+        index = self.products.index(group)
         for combo in itertools.product(*(self.axes[a] for a in group)):
             overrides: dict[str, Any] = {}
             for variant in combo:
@@ -169,6 +172,7 @@ class Grid:
             rows.append(Row(
                 name="+".join(v.name for v in combo), axis="+".join(group),
                 overrides=overrides, config={**self.defaults, **overrides},
+                source=f"products[{index}]",
             ))  # fmt: skip
         return rows
 
@@ -255,6 +259,7 @@ def _parse_axes(c: Checker, raw: Any, defaults: dict) -> dict[str, tuple[Row, ..
             rows.append(Row(
                 name=_parse_row_name(c, item, path), axis=axis, overrides=overrides,
                 config={**defaults, **overrides}, report_row=_parse_report_row(c, item, path),
+                source=path,
             ))  # fmt: skip
         out[axis] = tuple(rows)
     return out
@@ -278,7 +283,7 @@ def _parse_baselines(c: Checker, raw: Any, defaults: dict) -> tuple[Row, ...]:
         rows.append(Row(
             name=name, axis=axis, overrides=overrides,
             config={} if policy else {**defaults, **overrides}, policy=policy,
-            report_row=_parse_report_row(c, item, path),
+            report_row=_parse_report_row(c, item, path), source=path,
         ))  # fmt: skip
     return tuple(rows)
 
@@ -343,9 +348,9 @@ def _parse_eval(c: Checker, raw: Any) -> EvalOptions:
 
 
 def _check_unique_names(c: Checker, grid: Grid) -> None:
-    seen: set[str] = set()
+    seen: dict[str, str] = {}
     for row in grid.rows():
         if row.name in seen:
-            where = "baselines" if row in grid.baselines else f"axes.{row.axis}"
-            c.fail(where, f"unique row names ({row.name!r} appears twice)")
-        seen.add(row.name)
+            c.fail(join(row.source, "name"),
+                   f"a unique row name ({row.name!r} is also used at {seen[row.name]})")  # fmt: skip
+        seen[row.name] = row.source

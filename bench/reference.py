@@ -54,6 +54,13 @@ ROW_ALIASES = {
 BASELINE_ROWS = {"fast_wam": "Fast-WAM"}
 """Our row name -> method name in the report's `libero_plus` / `libero` tables."""
 
+ROW_ORDER = (
+    "default", "teacher_none", "teacher_vggt", "teacher_dinov2", "states_16", "states_64",
+    "states_128", "layer_1", "layer_30", "present_only", "near_future_only", "delta_only",
+    "absolute_only", "detach_video", "no_video_loss", "jepa_dense", "fast_wam",
+)  # fmt: skip
+"""Published rows in the report's order (Tables 4 and 9, then the Fast-WAM baseline)."""
+
 
 @dataclass(frozen=True)
 class PublishedRow:
@@ -88,7 +95,9 @@ def _plus_row(figures: object, path: Path, field: str) -> tuple[dict[str, float]
         raise ConfigError(path, field, "a mapping of category -> percent")
     unknown = set(figures) - set(CATEGORIES) - {"total"}
     if unknown:
-        raise ConfigError(path, field, f"keys among {CATEGORIES + ('total',)}, got {sorted(unknown)}")
+        raise ConfigError(
+            path, field, f"keys among {CATEGORIES + ('total',)}, got {sorted(unknown)}"
+        )
     cats = {c: _number(figures[c], path, f"{field}.{c}") for c in CATEGORIES if c in figures}
     total = _number(figures["total"], path, f"{field}.total") if "total" in figures else None
     return cats, total

@@ -411,6 +411,87 @@ class Store:
         return "; ".join(r[0] for r in self._conn().execute("PRAGMA integrity_check"))
 
 
+def _rate_block(episodes: pd.DataFrame) -> dict[str, Any]:
+    """Counts, success rate (over episodes without error) and its 95 % Wilson interval."""
+    from bench.stats import wilson_interval
+
+    n_episodes = len(episodes)
+    n_errors = int(episodes["error"].notna().sum())
+    n_success = int(episodes["success"].sum())  # NA (errors) are skipped
+    n_valid = n_episodes - n_errors
+    lo, hi = wilson_interval(n_success, n_valid)
+    success_rate = n_success / n_valid if n_valid else None
+    return {
+        "n_episodes": n_episodes,
+        "n_success": n_success,
+        "n_errors": n_errors,
+        "success_rate": success_rate,
+        "pc_success": None if success_rate is None else 100 * success_rate,
+        "ci95": None if not n_valid else [float(lo), float(hi)],
+    }
+
+
+def eval_info(store: Store, run_id: str) -> dict[str, Any]:
+    """LeRobot-style evaluation summary of one run (see write_eval_info)."""
+    info = store.run_info(run_id)
+    eps = store.episodes_df([run_id])
+    per_episode = [
+        {
+            "variant_id": r.variant_id, "arm": r.arm, "task": r.task, "category": r.category,
+            "level": int(r.level), "seed": int(r.seed),
+            "success": None if pd.isna(r.success) else bool(r.success),
+            "steps": None if pd.isna(r.steps) else int(r.steps),
+            "wall_s": None if pd.isna(r.wall_s) else float(r.wall_s),
+            "error": None if pd.isna(r.error) else str(r.error),
+        }
+        for r in eps.itertuples(index=False)
+    ]  # fmt: skip
+    per_task = [
+        {"task": task, "arm": arm, **_rate_block(g)}
+        for (task, arm), g in eps.groupby(["task", "arm"], sort=True)
+    ]
+    per_group = [
+        {"group": category, "arm": arm, **_rate_block(g)}
+        for (category, arm), g in eps.groupby(["category", "arm"], sort=True)
+    ] + [
+        {"group": f"{category}/L{level}", "arm": arm, **_rate_block(g)}
+        for (category, level, arm), g in eps.groupby(["category", "level", "arm"], sort=True)
+    ]
+    in_domain = eps["category"] == IN_DOMAIN
+    overall = {
+        "all": _rate_block(eps),
+        "in_domain": _rate_block(eps[in_domain]),
+        "perturbed": _rate_block(eps[~in_domain & (eps["arm"] == "perturbed")]),
+        "clean": _rate_block(eps[~in_domain & (eps["arm"] == "clean")]),
+    }
+    run = {k: v for k, v in info.items() if k != "config_json"}  # `config` holds it parsed
+    return {
+        "run": run,
+        "per_episode": per_episode,
+        "per_task": per_task,
+        "per_group": per_group,
+        "overall": overall,
+    }
+
+
+def write_eval_info(store: Store, run_id: str, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Writes a LeRobot-style `eval_info.json` for one run and returns its content.
+
+    Keys: `run` (the runs row), `per_episode` (every episode), `per_task` (per task and arm),
+    `per_group` (per category and arm, and per `category/L<level>` and arm) and `overall` (`all`,
+    `in_domain`, `perturbed`, `clean`). Every rate carries n_success, n_episodes, n_errors,
+    success_rate (over episodes without error; null when there is none), pc_success and `ci95`,
+    the 95 % Wilson interval of success_rate.
+    """
+    content = eval_info(store, run_id)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)  # readers never see a half-written file
+    return content
+
+
 __all__ = [
     "ARMS",
     "DB_NAME",
@@ -420,6 +501,8 @@ __all__ = [
     "RUN_STATUSES",
     "Store",
     "code_version",
+    "eval_info",
+    "write_eval_info",
     "config_hash",
     "make_run_id",
 ]

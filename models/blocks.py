@@ -30,10 +30,18 @@ class SelfAttention(nn.Module):
         self.qkv = nn.Linear(width, 3 * width)
         self.out = nn.Linear(width, width)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """mask: bool [N, N], True where a query may attend to a key."""
+    def forward(self, x: torch.Tensor, prefix: int | None = None) -> torch.Tensor:
+        """With `prefix`, the first `prefix` tokens attend only to each other and the rest attend
+        to everything (the first-frame-causal mask), computed as two unmasked attentions, which
+        is exact and faster on CPU than a boolean mask."""
         q, k, v = (split_heads(part, self.heads) for part in self.qkv(x).chunk(3, dim=-1))
-        return self.out(merge_heads(F.scaled_dot_product_attention(q, k, v, attn_mask=mask)))
+        if prefix is None or prefix >= x.shape[1]:
+            out = F.scaled_dot_product_attention(q, k, v)
+        else:
+            head = F.scaled_dot_product_attention(q[:, :, :prefix], k[:, :, :prefix], v[:, :, :prefix])
+            tail = F.scaled_dot_product_attention(q[:, :, prefix:], k, v)
+            out = torch.cat([head, tail], dim=2)
+        return self.out(merge_heads(out))
 
 
 class CrossAttention(nn.Module):
@@ -70,8 +78,8 @@ class SelfBlock(nn.Module):
         self.attn = SelfAttention(width, heads)
         self.mlp = MLP(width, mlp_ratio)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        x = x + self.attn(self.norm1(x), mask)
+    def forward(self, x: torch.Tensor, prefix: int | None = None) -> torch.Tensor:
+        x = x + self.attn(self.norm1(x), prefix)
         return x + self.mlp(self.norm2(x))
 
 

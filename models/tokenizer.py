@@ -68,7 +68,7 @@ class DCTTokenizer(nn.Module):
         x = images.reshape(n, views, GRID_ROWS, p, GRID_COLS_PER_VIEW, p, 3)
         # -> [N, rows, views, cols, channel, p, p]: row-major over the 8 x 16 side-by-side grid.
         x = x.permute(0, 2, 1, 4, 6, 3, 5)
-        coef = torch.einsum("ai,nrvcdij,bj->nrvcdab", basis, x, basis) * gain
+        coef = basis @ x @ basis.T * gain
         return coef.reshape(n, TOKENS_PER_TIME, self.latent_dim)
 
     def encode_current(self, frames: torch.Tensor) -> torch.Tensor:

@@ -18,15 +18,6 @@ TEXT_TOKENS = 1
 PREFIX = TEXT_TOKENS + TOKENS_PER_TIME  # tokens of the clean first frame: instruction + current
 
 
-def first_frame_causal_mask(future_tokens: int, device: torch.device | None = None) -> torch.Tensor:
-    """bool [N, N], True where a query may attend to a key: the prefix sees only the prefix,
-    the future tokens see everything."""
-    n = PREFIX + future_tokens
-    mask = torch.ones(n, n, dtype=torch.bool, device=device)
-    mask[:PREFIX, PREFIX:] = False
-    return mask
-
-
 class VideoExpert(nn.Module):
     """With `inference_only`, only the first `cfg.feature_layer` blocks and nothing of the video
     loss are built."""
@@ -85,10 +76,9 @@ class VideoExpert(nn.Module):
         future = self.latent_in(future_noisy) + self.pos.repeat(2, 1) + slots
         future = future + self.flow_time(flow_t)[:, None]
         x = torch.cat([self._prefix(current, text), future], dim=1)
-        mask = first_frame_causal_mask(future.shape[1], device=x.device)
         captured = None
         for index, block in enumerate(self.blocks, start=1):
-            x = block(x, mask)
+            x = block(x, prefix=PREFIX)  # the first-frame-causal mask
             if index == capture_layer:
                 captured = x[:, TEXT_TOKENS:PREFIX]
         assert captured is not None and captured.shape[0] == b

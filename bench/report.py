@@ -1,0 +1,585 @@
+"""The ablation table: success per in-domain task and per perturbation category for every run of
+one suite, with Wilson intervals, paired McNemar tests against the default run, the matched clean
+control arm, and optionally the report's published figures beside ours.
+
+Definitions (the Markdown file repeats them):
+- A cell counts episodes; `n_errors` of them ended in an error and are shown, never counted as
+  failures: rate = n_success / n_valid with n_valid = n_episodes - n_errors.
+- In-domain columns use the `in_domain` episodes (either arm); "average" pools them, which is the
+  mean of the per-task rates when every task has the same number of episodes, as in a suite.
+- Category columns use arm `perturbed`; "Total" pools every perturbed episode (the mean over all
+  perturbation variants, as LIBERO-Plus defines it). The `clean` group is the same variants'
+  clean twins.
+- Δ vs default is the paired difference over matched episodes (same variant, arm and seed, neither
+  an error), with Newcombe's paired interval and the exact McNemar p-value; `*` marks p < 0.05.
+
+All aggregation is SQL GROUP BY plus vectorised pandas over the resulting counts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench import stats
+from bench.errors import UserError
+from bench.reference import (
+    CATEGORIES,
+    REFERENCE_LABEL,
+    ROW_ORDER,
+    load_reference,
+    published_for,
+    published_row_name,
+)
+from bench.store import IN_DOMAIN, Store
+
+DEFAULT_ROW = "default"
+AXIS_ORDER = (
+    "default",
+    "teacher",
+    "state_capacity",
+    "extraction_layer",
+    "future_target",
+    "state_loss",
+    "gradient",
+    "objective",
+    "interface",
+)
+TRAILING_AXES = ("baseline", "reference")  # Fast-WAM and the scripted expert close the table
+GROUPS = ("in_domain", "perturbed", "clean")
+AVERAGE, TOTAL = "average", "total"
+COUNT_COLUMNS = ["n_episodes", "n_valid", "n_success"]
+PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]
+
+_COUNTS_SQL = """
+SELECT run_id, arm, category, task, level, COUNT(*) AS n_episodes, COUNT(success) AS n_valid,
+       COALESCE(SUM(success), 0) AS n_success
+FROM episodes WHERE run_id IN ({ids}) GROUP BY run_id, arm, category, task, level
+"""
+
+# Matched pairs against the default run; success is NULL exactly for errors, so those drop out.
+_PAIRS_SQL = """
+SELECT e.run_id, e.arm, e.category, e.task, COUNT(*) AS n_pairs,
+       SUM(e.success AND d.success) AS both, SUM(e.success > d.success) AS only_run,
+       SUM(e.success < d.success) AS only_default
+FROM episodes AS e JOIN episodes AS d
+  ON d.run_id = ? AND d.variant_id = e.variant_id AND d.arm = e.arm AND d.seed = e.seed
+WHERE e.run_id IN ({ids}) AND e.success IS NOT NULL AND d.success IS NOT NULL
+GROUP BY e.run_id, e.arm, e.category, e.task
+"""
+
+
+@dataclass
+class AblationTable:
+    """Everything the table shows, as tidy DataFrames (rates are fractions in [0, 1])."""
+
+    runs: pd.DataFrame
+    """One row per run in display order: run_id, name, axis, policy, config_hash, status."""
+    cells: pd.DataFrame
+    """run_id, name, axis, group, column, n_episodes, n_errors, n_valid, n_success, rate, ci_low,
+    ci_high; group is `in_domain` (columns: tasks + `average`), `perturbed` or `clean` (columns:
+    categories + `total`)."""
+    deltas: pd.DataFrame
+    """Per non-default run, group and column: n_pairs, both, only_run, only_default, delta,
+    delta_ci_low, delta_ci_high, p_value, significant (empty without a default run)."""
+    levels: pd.DataFrame
+    """Perturbed-arm success per run, category and level (same count and rate columns)."""
+    tasks: list[str]
+    """In-domain tasks, sorted."""
+    categories: list[str]
+    """Perturbation categories present, in the report's order, then any others sorted."""
+    suite_hash: str
+    """The suite every run of the table was evaluated on."""
+    default_run_id: str | None
+    """The run named `default`, or None when the store has none."""
+    notes: list[str] = field(default_factory=list)
+    """Things the reader must know (runs left out, missing default row, ...)."""
+
+    def columns(self, group: str) -> list[str]:
+        """Display columns of one group."""
+        return [*self.tasks, AVERAGE] if group == "in_domain" else [*self.categories, TOTAL]
+
+
+# -- building ------------------------------------------------------------------------------------
+
+
+def _axis_of(name: str, config_json: str) -> str:
+    if name == DEFAULT_ROW:
+        return "default"
+    axis = json.loads(config_json).get("axis") if config_json else None
+    return str(axis) if axis else "other"
+
+
+def _natural_key(text: str) -> tuple:
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
+
+
+def _row_sort_key(axis: str, name: str) -> tuple:
+    """Report axis order, unknown axes sorted after them, baseline and reference last; inside an
+    axis the report's row order, then natural order of the names."""
+    if axis in AXIS_ORDER:
+        axis_rank: tuple = (0, AXIS_ORDER.index(axis), "")
+    elif axis in TRAILING_AXES:
+        axis_rank = (2, TRAILING_AXES.index(axis), "")
+    else:
+        axis_rank = (1, 0, axis)
+    key = published_row_name(name)
+    published_rank = ROW_ORDER.index(key) if key in ROW_ORDER else len(ROW_ORDER)
+    return (*axis_rank, published_rank, _natural_key(name))
+
+
+def select_runs(store: Store, suite_hash: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+    """The runs of one suite, one per name, in display order; and notes on what was left out.
+
+    Without `suite_hash` the suite of the most recently updated run is used. When a name occurs
+    twice (e.g. a config changed and was rerun), the most recently updated run keeps the name.
+    """
+    runs = store.runs_df()
+    if runs.empty:
+        raise UserError(f"{store.path}: the results store holds no runs yet; evaluate some first")
+    notes: list[str] = []
+    if suite_hash is None:
+        suite_hash = str(runs.sort_values("updated_at")["suite_hash"].iloc[-1])
+    else:
+        matching = sorted({h for h in runs["suite_hash"] if str(h).startswith(suite_hash)})
+        if len(matching) != 1:
+            found = ", ".join(sorted(set(runs["suite_hash"])))
+            raise UserError(
+                f"{store.path}: --suite-hash {suite_hash!r} matches {len(matching)} suites; "
+                f"expected exactly one of: {found}"
+            )
+        suite_hash = matching[0]
+    others = runs[runs["suite_hash"] != suite_hash]
+    if len(others):
+        notes.append(
+            f"{len(others)} run(s) on other suites left out (suite hashes: "
+            f"{', '.join(sorted(set(others['suite_hash'])))}); choose one with --suite-hash"
+        )
+    runs = runs[runs["suite_hash"] == suite_hash].sort_values("updated_at")
+    dupes = runs[runs.duplicated("name", keep="last")]
+    for _, row in dupes.iterrows():
+        notes.append(f"run {row.run_id} also named {row['name']!r} left out: a newer run has it")
+    runs = runs.drop_duplicates("name", keep="last").copy()
+    runs["axis"] = [_axis_of(n, c) for n, c in zip(runs["name"], runs["config_json"], strict=True)]
+    order = sorted(
+        range(len(runs)), key=lambda i: _row_sort_key(runs["axis"].iloc[i], runs["name"].iloc[i])
+    )
+    runs = runs.iloc[order].reset_index(drop=True)
+    keep = ["run_id", "name", "axis", "policy", "config_hash", "code_version", "status"]
+    return runs[keep + ["suite_hash"]], notes
+
+
+def _with_rates(df: pd.DataFrame) -> pd.DataFrame:
+    """Adds n_errors, rate and the Wilson interval to a frame of counts."""
+    df = df.copy()
+    for col in COUNT_COLUMNS:
+        df[col] = df[col].astype("int64")
+    df["n_errors"] = df["n_episodes"] - df["n_valid"]
+    df["rate"] = stats.rate(df["n_success"], df["n_valid"])
+    df["ci_low"], df["ci_high"] = stats.wilson_interval(df["n_success"], df["n_valid"])
+    return df
+
+
+def _group_frames(df: pd.DataFrame, values: list[str], by_level: bool = False) -> pd.DataFrame:
+    """Sums `values` of per-(run, arm, category, task[, level]) rows into the table's groups.
+
+    Returns run_id, group, column and the summed values.
+    """
+    in_domain = df["category"] == IN_DOMAIN
+    parts = []
+    idm = df[in_domain]
+    parts.append(
+        idm.groupby(["run_id", "task"], as_index=False)[values]
+        .sum()
+        .rename(columns={"task": "column"})
+        .assign(group="in_domain")
+    )
+    parts.append(
+        idm.groupby("run_id", as_index=False)[values]
+        .sum()
+        .assign(column=AVERAGE, group="in_domain")
+    )
+    for arm in ("perturbed", "clean"):
+        sub = df[~in_domain & (df["arm"] == arm)]
+        parts.append(
+            sub.groupby(["run_id", "category"], as_index=False)[values]
+            .sum()
+            .rename(columns={"category": "column"})
+            .assign(group=arm)
+        )
+        parts.append(
+            sub.groupby("run_id", as_index=False)[values].sum().assign(column=TOTAL, group=arm)
+        )
+    return pd.concat(parts, ignore_index=True)
+
+
+def _complete(
+    df: pd.DataFrame, run_ids: list[str], table_columns: dict[str, list[str]], values: list[str]
+) -> pd.DataFrame:
+    """Every (run, group, column) of the table, with zero counts where nothing was recorded."""
+    index = pd.MultiIndex.from_tuples(
+        [(r, g, c) for r in run_ids for g in GROUPS for c in table_columns[g]],
+        names=["run_id", "group", "column"],
+    )
+    full = df.set_index(["run_id", "group", "column"])[values].reindex(index, fill_value=0)
+    return full.reset_index()
+
+
+def _deltas(pairs: pd.DataFrame) -> pd.DataFrame:
+    """Paired differences, Newcombe intervals and McNemar p-values from summed pair counts."""
+    df = pairs.copy()
+    for col in PAIR_COLUMNS:
+        df[col] = df[col].astype("int64")
+    has = df["n_pairs"] > 0
+    df["delta"] = stats.rate(df["only_run"] - df["only_default"], df["n_pairs"])
+    df["delta_ci_low"], df["delta_ci_high"] = stats.paired_difference_interval(
+        df["both"], df["only_run"], df["only_default"], df["n_pairs"]
+    )
+    df["p_value"] = np.where(has, stats.mcnemar_exact(df["only_run"], df["only_default"]), np.nan)
+    df["significant"] = has & (df["p_value"] < stats.ALPHA)
+    return df
+
+
+def _ordered_categories(found: set[str]) -> list[str]:
+    return [c for c in CATEGORIES if c in found] + sorted(found - set(CATEGORIES))
+
+
+def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
+    """Aggregates the store into the ablation table of one suite (see the module docstring)."""
+    runs, notes = select_runs(store, suite_hash)
+    run_ids = list(runs["run_id"])
+    ids_sql = ",".join("?" * len(run_ids))
+    counts = store.query_df(_COUNTS_SQL.format(ids=ids_sql), run_ids)
+    if counts.empty:
+        raise UserError(
+            f"{store.path}: the {len(run_ids)} run(s) of suite {runs['suite_hash'].iloc[0]} have "
+            "no recorded episodes yet; evaluate them first"
+        )
+    tasks = sorted(set(counts.loc[counts["category"] == IN_DOMAIN, "task"]))
+    categories = _ordered_categories(set(counts.loc[counts["category"] != IN_DOMAIN, "category"]))
+    table_columns = {
+        "in_domain": [*tasks, AVERAGE],
+        "perturbed": [*categories, TOTAL],
+        "clean": [*categories, TOTAL],
+    }
+    names = runs[["run_id", "name", "axis"]]
+
+    cells = _complete(_group_frames(counts, COUNT_COLUMNS), run_ids, table_columns, COUNT_COLUMNS)
+    cells = names.merge(_with_rates(cells), on="run_id", how="right")
+
+    perturbed = counts[(counts["category"] != IN_DOMAIN) & (counts["arm"] == "perturbed")]
+    levels = perturbed.groupby(["run_id", "category", "level"], as_index=False)[COUNT_COLUMNS].sum()
+    levels = names.merge(_with_rates(levels), on="run_id")
+
+    default = runs.loc[runs["name"] == DEFAULT_ROW, "run_id"]
+    default_run_id = str(default.iloc[0]) if len(default) else None
+    others = [r for r in run_ids if r != default_run_id]
+    if default_run_id is None:
+        notes.append(
+            f"no run named {DEFAULT_ROW!r} among the {len(run_ids)} run(s) of this suite: "
+            "the Δ vs default columns and their McNemar tests are left empty"
+        )
+        deltas = pd.DataFrame(columns=["run_id", "name", "group", "column", *PAIR_COLUMNS])
+    else:
+        sql = _PAIRS_SQL.format(ids=",".join("?" * len(others)))
+        pairs = store.query_df(sql, [default_run_id, *others]) if others else pd.DataFrame()
+        if pairs.empty:
+            pairs = pd.DataFrame(columns=["run_id", "arm", "category", "task", *PAIR_COLUMNS])
+        pairs = _complete(_group_frames(pairs, PAIR_COLUMNS), others, table_columns, PAIR_COLUMNS)
+        deltas = names.merge(_deltas(pairs), on="run_id", how="right")
+    return AblationTable(
+        runs=runs,
+        cells=cells,
+        deltas=deltas,
+        levels=levels,
+        tasks=tasks,
+        categories=categories,
+        suite_hash=str(runs["suite_hash"].iloc[0]),
+        default_run_id=default_run_id,
+        notes=notes,
+    )
+
+
+# -- formatting ----------------------------------------------------------------------------------
+
+
+def _pct(x: float, signed: bool = False) -> str:
+    return f"{100 * x:+.1f}" if signed else f"{100 * x:.1f}"
+
+
+def format_cell(row: pd.Series) -> str:
+    """`62.5 [40.1, 80.2] n=16`, with ` err=2` when episodes errored; `—` when empty."""
+    if row["n_valid"] == 0:
+        return f"— err={row['n_errors']}" if row["n_errors"] else "—"
+    text = f"{_pct(row['rate'])} [{_pct(row['ci_low'])}, {_pct(row['ci_high'])}] n={row['n_valid']}"
+    return text + (f" err={row['n_errors']}" if row["n_errors"] else "")
+
+
+def format_delta(row: pd.Series) -> str:
+    """`+12.5* [+3.0, +21.9] p=0.012`; `—` without matched pairs."""
+    if not row["n_pairs"]:
+        return "—"
+    mark = "*" if row["significant"] else ""
+    return (
+        f"{_pct(row['delta'], True)}{mark} [{_pct(row['delta_ci_low'], True)}, "
+        f"{_pct(row['delta_ci_high'], True)}] p={row['p_value']:.3g}"
+    )
+
+
+def _label(group: str, column: str) -> str:
+    if group == "in_domain":
+        return "In-domain avg" if column == AVERAGE else column
+    name = "Total" if column == TOTAL else column
+    return f"{name} (clean)" if group == "clean" else name
+
+
+def display_frame(table: AblationTable, group: str, with_deltas: bool = True) -> pd.DataFrame:
+    """Formatted wide frame of one group: axis, run, one text column per display column, and the
+    Δ column after `average` / `total` for the in-domain and perturbed groups."""
+    cells = table.cells[table.cells["group"] == group].copy()
+    cells["text"] = cells.apply(format_cell, axis=1)
+    wide = cells.pivot(index="run_id", columns="column", values="text")
+    out = table.runs[["run_id", "axis", "name"]].rename(columns={"axis": "Axis", "name": "Run"})
+    for column in table.columns(group):
+        out[_label(group, column)] = out["run_id"].map(wide[column])
+        summary = column in (AVERAGE, TOTAL) and group != "clean" and with_deltas
+        if summary:
+            deltas = table.deltas[
+                (table.deltas["group"] == group) & (table.deltas["column"] == column)
+            ]
+            text = dict(zip(deltas["run_id"], deltas.apply(format_delta, axis=1), strict=True))
+            out[f"Δ {_label(group, column)}"] = out["run_id"].map(text).fillna("—")
+    return out.drop(columns="run_id")
+
+
+def main_frame(table: AblationTable) -> pd.DataFrame:
+    """The ablation table proper: in-domain columns, then the perturbation categories."""
+    in_domain = display_frame(table, "in_domain")
+    perturbed = display_frame(table, "perturbed").drop(columns=["Axis", "Run"])
+    return pd.concat([in_domain, perturbed], axis=1)
+
+
+def reference_frame(table: AblationTable) -> pd.DataFrame:
+    """Our rates beside the published ones (percent, no intervals), one row per run."""
+    reference = load_reference()
+    rates = table.cells.set_index(["run_id", "group", "column"])["rate"]
+    rows = []
+    for run_id, name in zip(table.runs["run_id"], table.runs["name"], strict=True):
+        published = published_for(name, reference)
+        row = {"Run": name, "Published row": published.source if published else "—"}
+
+        def pair(label: str, ours: float, theirs: float | None, row: dict = row) -> None:
+            row[f"{label} ours"] = "—" if pd.isna(ours) else _pct(ours)
+            row[f"{label} published"] = "—" if theirs is None else f"{theirs:.1f}"
+
+        pair(
+            "In-domain avg",
+            rates[(run_id, "in_domain", AVERAGE)],
+            published.in_domain_average if published else None,
+        )
+        for cat in table.categories:
+            pair(
+                cat,
+                rates[(run_id, "perturbed", cat)],
+                published.categories.get(cat) if published else None,
+            )
+        pair("Total", rates[(run_id, "perturbed", TOTAL)], published.total if published else None)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
+    """One row per run, group and column with every number (the CSV file)."""
+    delta_cols = ["delta", "delta_ci_low", "delta_ci_high", *PAIR_COLUMNS, "p_value", "significant"]
+    tidy = table.cells.merge(
+        table.deltas.reindex(columns=["run_id", "group", "column", *delta_cols]),
+        on=["run_id", "group", "column"],
+        how="left",
+    )
+    if reference:
+        published = load_reference()
+        values, sources = [], []
+        for name, group, column in zip(tidy["name"], tidy["group"], tidy["column"], strict=True):
+            row = published_for(name, published)
+            value = None
+            if row is not None and group == "perturbed":
+                value = row.total if column == TOTAL else row.categories.get(column)
+            elif row is not None and group == "in_domain" and column == AVERAGE:
+                value = row.in_domain_average
+            values.append(np.nan if value is None else value / 100)
+            sources.append(row.source if row is not None and value is not None else "")
+        tidy["published_rate"], tidy["published_source"] = values, sources
+    return tidy
+
+
+# -- writing -------------------------------------------------------------------------------------
+
+
+def _markdown(df: pd.DataFrame) -> str:
+    cells = [[str(v).replace("|", "\\|") for v in row] for row in df.itertuples(index=False)]
+    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
+
+
+_LATEX_ESCAPES = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "Δ": r"$\Delta$",
+    "—": "--",
+}
+
+
+def _tex_escape(text: str) -> str:
+    return "".join(_LATEX_ESCAPES.get(ch, ch) for ch in str(text))
+
+
+def _latex(df: pd.DataFrame, caption: str, label: str, axis_rows: bool) -> str:
+    """A booktabs table; with axis_rows, an `Axis` column becomes a group heading row per axis."""
+    columns = [c for c in df.columns if not (axis_rows and c == "Axis")]
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\scriptsize",
+        r"\begin{tabular}{l" + "c" * (len(columns) - 1) + "}",
+        r"\toprule",
+        " & ".join(_tex_escape(c) for c in columns) + r" \\",
+        r"\midrule",
+    ]
+    previous = None
+    for i, row in df.iterrows():
+        if axis_rows and row["Axis"] != previous:
+            if i:
+                lines.append(r"\midrule")
+            heading = _tex_escape(row["Axis"].replace("_", " "))
+            lines.append(rf"\multicolumn{{{len(columns)}}}{{l}}{{\textit{{{heading}}}}} \\")
+            previous = row["Axis"]
+        lines.append(" & ".join(_tex_escape(row[c]) for c in columns) + r" \\")
+    lines += [
+        r"\bottomrule",
+        r"\end{tabular}",
+        rf"\caption{{{_tex_escape(caption)}}}",
+        rf"\label{{{label}}}",
+        r"\end{table}",
+    ]
+    return "\n".join(lines)
+
+
+LEGEND = (
+    "Cells: success % [95 % Wilson interval] n=valid episodes, err=episodes that ended in an "
+    "error (shown, not counted as failures). In-domain avg pools the in-domain episodes; Total "
+    "pools every perturbed episode. Δ: paired difference vs the `default` run over matched "
+    "episodes (same variant, arm and seed) [Newcombe 95 % interval], exact McNemar p; * marks "
+    "p < 0.05. Clean: the clean twin of every perturbed episode (matched control arm)."
+)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+@dataclass
+class WrittenTable:
+    """Files written by write_table."""
+
+    markdown: Path
+    csv: Path
+    latex: Path
+    plots: list[Path]
+
+
+def write_table(
+    table: AblationTable, out_dir: str | os.PathLike[str], reference: bool = False
+) -> WrittenTable:
+    """Writes `<out>/ablation_table.{md,csv,tex}` and the PNG plots; returns their paths."""
+    from bench.report_plots import plot_categories, plot_levels
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    main, clean = main_frame(table), display_frame(table, "clean")
+    ref = reference_frame(table) if reference else None
+    md = [f"# Ablation table (suite {table.suite_hash})", "", LEGEND, ""]
+    md += [f"> note: {n}" for n in table.notes] + ([""] if table.notes else [])
+    md += ["## Success under perturbation", "", _markdown(main), ""]
+    md += ["## Matched clean control arm", "", _markdown(clean), ""]
+    tex = ["% requires \\usepackage{booktabs}"]
+    tex.append(
+        _latex(
+            main,
+            f"Ablation table, suite {table.suite_hash}. {LEGEND}",
+            "tab:ablation",
+            axis_rows=True,
+        )
+    )
+    tex.append(
+        _latex(
+            clean,
+            "Matched clean control arm: the clean twin of every perturbed episode.",
+            "tab:ablation-clean",
+            axis_rows=True,
+        )
+    )
+    if ref is not None:
+        title = f"Beside published figures — {REFERENCE_LABEL}"
+        md += [
+            f"## {title}",
+            "",
+            "Columns `published` are the ARPS report's LIBERO (in-domain "
+            "average) and LIBERO-Plus figures; they are not measurements of this project.",
+            "",
+            _markdown(ref),
+            "",
+        ]
+        tex.append(
+            _latex(
+                ref,
+                f"Ours beside the {REFERENCE_LABEL}.",
+                "tab:ablation-published",
+                axis_rows=False,
+            )
+        )
+    paths = WrittenTable(
+        out / "ablation_table.md", out / "ablation_table.csv", out / "ablation_table.tex", []
+    )
+    _atomic_write(paths.markdown, "\n".join(md))
+    _atomic_write(paths.latex, "\n\n".join(tex) + "\n")
+    _atomic_write(paths.csv, tidy_frame(table, reference).to_csv(index=False))
+    paths.plots = [
+        plot_categories(table, out / "ablation_categories.png"),
+        plot_levels(table, out / "ablation_levels.png"),
+    ]
+    return paths
+
+
+def summary_lines(table: AblationTable) -> list[str]:
+    """A compact text summary for the terminal: in-domain average, Total and their Δ."""
+    main = main_frame(table)
+    keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", "Total", "Δ Total"]
+    return _markdown(main[[c for c in keep if c in main.columns]]).splitlines()
+
+
+def make_table(
+    results_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str] | None = None,
+    reference: bool = False,
+    suite_hash: str | None = None,
+) -> tuple[AblationTable, WrittenTable]:
+    """build_table + write_table over the store in results_dir (the `table` command)."""
+    store = Store(results_dir, create=False)
+    table = build_table(store, suite_hash=suite_hash)
+    return table, write_table(table, out_dir if out_dir is not None else results_dir, reference)
