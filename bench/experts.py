@@ -167,3 +167,36 @@ class ExpertPolicy:
     def act(self, obs: Observation) -> np.ndarray:
         assert self._expert is not None, "reset() first"
         return self._expert.step(obs.privileged)[None]
+
+
+def expert_success(suite_path: str, seeds: int, tasks: list[str] | None = None) -> list[dict]:
+    """Runs each task's expert on `seeds` in-domain episodes; success rate and mean length."""
+    import time
+
+    from bench.envs import SuiteEnv
+    from bench.rollout import run_episode
+    from bench.suite import IN_DOMAIN, Variant, load_suite
+
+    suite = load_suite(suite_path)
+    rows = []
+    for task in tasks or list(suite.tasks):
+        env, policy = SuiteEnv(suite, task), ExpertPolicy()
+        start, outcomes = time.perf_counter(), []
+        for k in range(seeds):
+            seed = suite.in_domain_seed_start + k
+            v = Variant(f"{task}/{IN_DOMAIN}/L0/{k:03d}", task, IN_DOMAIN, 0, k, seed, {}, "")
+            outcomes.append(run_episode(env, policy, v, replan=1))
+        env.close()
+        wins = sum(bool(o.success) for o in outcomes)
+        rows.append(
+            {
+                "task": task,
+                "episodes": seeds,
+                "successes": wins,
+                "success_rate": wins / seeds,
+                "mean_steps": sum(o.steps for o in outcomes) / seeds,
+                "errors": sum(o.error is not None for o in outcomes),
+                "seconds_per_episode": (time.perf_counter() - start) / seeds,
+            }
+        )
+    return rows

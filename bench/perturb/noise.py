@@ -9,7 +9,8 @@ import numpy as np
 from PIL import Image
 from scipy import ndimage
 
-# Severity tables, index = severity - 1. Spatial sizes are for a 128-pixel image and scale with it.
+# Severity tables, index = severity - 1. Spatial sizes are for images of up to 128 pixels and grow
+# with larger images.
 GAUSS_SIGMA = (0.04, 0.08, 0.12, 0.18, 0.26)  # std of additive noise, fraction of full range
 BLUR_SIGMA = (0.6, 1.0, 1.5, 2.2, 3.0)  # pixels at 128 px
 MOTION_LENGTH = (3, 5, 9, 13, 17)  # pixels at 128 px
@@ -29,7 +30,7 @@ def corrupt(image: np.ndarray, kind: str, severity: int, seed: int) -> np.ndarra
 
 
 def _scale(image: np.ndarray) -> float:
-    return image.shape[0] / 128.0
+    return max(1.0, image.shape[0] / 128.0)
 
 
 def gaussian_noise(x: np.ndarray, s: int, rng: np.random.Generator) -> np.ndarray:
@@ -86,3 +87,21 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     """Peak signal-to-noise ratio in dB between two uint8 images."""
     mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
     return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
+
+
+# Expected PSNR (dB) against the clean image, per kind and severity, calibrated on 64-pixel
+# third-person renders of the default tabletop scene; a corrupted image should fall within
+# +-PSNR_TOLERANCE of these. Severity always lowers PSNR.
+PSNR_CENTRES = {
+    "gaussian_noise": (28.0, 22.0, 18.6, 15.3, 12.6),
+    "gaussian_blur": (29.8, 25.6, 24.0, 23.0, 22.3),
+    "motion_blur": (26.8, 24.2, 23.4, 22.6, 22.2),
+    "fog": (24.4, 20.3, 17.5, 15.4, 13.7),
+    "jpeg": (25.4, 24.4, 23.2, 22.2, 20.5),
+}
+PSNR_TOLERANCE = 3.5
+
+
+def psnr_band(kind: str, severity: int) -> tuple[float, float]:
+    centre = PSNR_CENTRES[kind][severity - 1]
+    return centre - PSNR_TOLERANCE, centre + PSNR_TOLERANCE

@@ -45,6 +45,7 @@ def perturbable(task_cls: type, env_id: str) -> type:
     class Perturbable(task_cls):  # type: ignore[misc, valid-type]
         perturbation: dict[str, Any] = {}
         task_env_id = env_id
+        SUPPORTED_ROBOTS = [*getattr(task_cls, "SUPPORTED_ROBOTS", []), "panda_wristcam"]
 
         @property
         def _default_sensor_configs(self):  # noqa: ANN202 - ManiSkill's own type
@@ -128,12 +129,14 @@ def euler_quat(yaw_deg: float, pitch_deg: float) -> np.ndarray:
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -148,8 +151,9 @@ def apply_lighting(scene: Any, p: dict[str, Any]) -> None:
     direction = [np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)]
     color = (np.asarray(p["color"]) * p["intensity"]).tolist()
     scene.set_ambient_light([p["ambient"]] * 3)
-    scene.add_directional_light(direction, color, shadow=bool(p["shadows"]), shadow_scale=5,
-                                shadow_map_size=1024)
+    scene.add_directional_light(
+        direction, color, shadow=bool(p["shadows"]), shadow_scale=5, shadow_map_size=1024
+    )
     scene.add_directional_light([0, 0, -1], (0.5 * np.asarray(color)).tolist())
 
 
@@ -171,8 +175,12 @@ def apply_background(env: Any, p: dict[str, Any]) -> None:
     """
     w = float(p["color_distance"])
     for part, actor in (("table", env.table_scene.table), ("floor", env.table_scene.ground)):
-        tex = make_texture(p[f"{part}_texture"], p[f"{part}_color"], p[f"{part}_color2"],
-                           p["texture_seed"] + (part == "floor"))
+        tex = make_texture(
+            p[f"{part}_texture"],
+            p[f"{part}_color"],
+            p[f"{part}_color2"],
+            p["texture_seed"] + (part == "floor"),
+        )
         for mat in _materials(actor):
             old = np.asarray(mat.base_color[:3], dtype=np.float32)
             blended = tex.copy()
@@ -184,8 +192,9 @@ def apply_background(env: Any, p: dict[str, Any]) -> None:
 def build_distractors(scene: Any, p: dict[str, Any]) -> list[Any]:
     """Builds the variant's distractor primitives (placed at episode initialisation)."""
     out = []
-    for i, (shape, color) in enumerate(zip(p.get("distractor_shapes", []),
-                                           p.get("distractor_colors", []), strict=True)):
+    for i, (shape, color) in enumerate(
+        zip(p.get("distractor_shapes", []), p.get("distractor_colors", []), strict=True)
+    ):
         rgba = [*color, 1.0]
         pose = sapien.Pose(p=[0.0, 0.0, -1.0 - i])
         h = DISTRACTOR_HALF_SIZE

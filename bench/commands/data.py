@@ -1,0 +1,57 @@
+"""`experts` and `collect`: scripted experts and demonstration datasets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experts",
+        help="success rate of the scripted experts",
+        description="Run each task's scripted expert on N in-domain seeds and print "
+        "its success rate and mean episode length.",
+    )
+    p.add_argument("suite", help="suite YAML file")
+    p.add_argument("--task", help="only this task")
+    p.add_argument("--seeds", type=int, default=20, help="episodes per task")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_experts)
+
+    p = sub.add_parser(
+        "collect",
+        help="record expert demonstrations",
+        description="Record successful in-domain expert episodes (both cameras at "
+        "every step, proprio, actions). Resumable: reruns skip recorded episodes.",
+    )
+    p.add_argument("suite", help="suite YAML file")
+    p.add_argument("--episodes", type=int, required=True, help="demos per task")
+    p.add_argument("--out", required=True, help="dataset directory")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--task", action="append", help="only this task (repeatable)")
+    p.set_defaults(func=cmd_collect)
+
+
+def cmd_experts(args: argparse.Namespace) -> int:
+    from bench.experts import expert_success
+
+    rows = expert_success(args.suite, args.seeds, [args.task] if args.task else None)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        print(
+            f"{r['task']:<14} success {r['successes']}/{r['episodes']} "
+            f"({100 * r['success_rate']:.1f}%)  mean length {r['mean_steps']:.1f} steps  "
+            f"{r['seconds_per_episode']:.2f} s/episode"
+        )
+    return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from bench.data import collect
+
+    report = collect(args.suite, args.episodes, args.out, workers=args.workers, tasks=args.task)
+    print(report.summary())
+    return 0

@@ -1,0 +1,60 @@
+"""`eval`: evaluate a policy over a suite into the results store."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a policy on a suite",
+        description="Run in-domain and perturbation variants, writing every "
+        "episode to the results store as it finishes. Resumable.",
+    )
+    p.add_argument("suite", help="suite YAML file")
+    p.add_argument("--policy", required=True, help="expert, random, or a checkpoint directory")
+    p.add_argument(
+        "--category",
+        action="append",
+        help="only this category (repeatable; in_domain for the clean split)",
+    )
+    p.add_argument("--task", action="append", help="only this task (repeatable)")
+    p.add_argument("--workers", type=int, default=1, help="persistent worker processes")
+    p.add_argument("--results", default="results", help="results directory (default results/)")
+    p.add_argument("--name", help="run name (default: the policy spec)")
+    p.add_argument("--axis", default="adhoc", help="table axis stored with the run")
+    p.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
+    p.add_argument(
+        "--no-clean-arm", action="store_true", help="skip the clean twin of every perturbed variant"
+    )
+    p.set_defaults(func=cmd_eval)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from bench.evaluate import evaluate
+    from bench.store import Store
+
+    name = args.name or Path(args.policy).name
+    run_id = evaluate(
+        args.suite,
+        args.policy,
+        args.results,
+        name,
+        {"axis": args.axis},
+        categories=args.category,
+        tasks=args.task,
+        workers=args.workers,
+        clean_arm=not args.no_clean_arm,
+        replan=args.replan,
+    )
+    df = Store(args.results).episodes_df([run_id])
+    ok = df["success"].fillna(0).astype(int).sum()
+    errors = df["error"].notna().sum()
+    print(
+        f"run {run_id} ({name}): {ok}/{len(df)} successes, {errors} errors; "
+        f"results in {args.results}/ (perturbation-suite table --results {args.results})"
+    )
+    return 0

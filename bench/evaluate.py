@@ -1,0 +1,183 @@
+"""Evaluation of a policy over a suite, episode by episode into the results store.
+
+Every policy sees exactly the episodes the suite fixes (variant seeds). For each perturbed variant
+the clean twin (same task and seed, no perturbation) can run as a matched control arm. Workers are
+persistent processes that load the policy and build the scenes once. Each finished episode is
+written to the store at once, so an interrupted evaluation resumes with the episodes not yet
+recorded; none is lost and none is duplicated.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from bench.errors import UserError
+from bench.policies import load_policy, policy_identity
+from bench.rollout import EpisodeOutcome, run_episode
+from bench.store import EpisodeRecord, Store, write_eval_info
+from bench.suite import CATEGORIES, IN_DOMAIN, Suite, Variant, load_suite
+
+Job = tuple[Variant, str]  # (the variant as stored, arm)
+
+
+def plan_episodes(
+    suite: Suite,
+    categories: Iterable[str] | None = None,
+    tasks: Iterable[str] | None = None,
+    clean_arm: bool = True,
+) -> list[Job]:
+    """The episodes of an evaluation in a stable order: in-domain, then each perturbed variant
+    followed by its clean twin."""
+    cats = list(categories) if categories else [IN_DOMAIN, *suite.categories]
+    for c in cats:
+        if c != IN_DOMAIN and c not in CATEGORIES:
+            raise UserError(f"unknown category {c!r} (known: {IN_DOMAIN}, {', '.join(CATEGORIES)})")
+        if c != IN_DOMAIN and c not in suite.categories:
+            raise UserError(f"category {c!r} is not in suite {suite.path}")
+    task_list = list(tasks) if tasks else list(suite.tasks)
+    for t in task_list:
+        if t not in suite.tasks:
+            raise UserError(f"task {t!r} is not in suite {suite.path}")
+    jobs: list[Job] = []
+    for task in task_list:
+        if IN_DOMAIN in cats:
+            jobs += [(v, "perturbed") for v in suite.in_domain(task)]
+        for c in cats:
+            if c == IN_DOMAIN:
+                continue
+            for v in suite.variants(task, c):
+                jobs.append((v, "perturbed"))
+                if clean_arm:
+                    jobs.append((v, "clean"))
+    return jobs
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(suite_path: str, policy_spec: str, threads: int = 1) -> None:
+    import torch
+
+    from bench.envs import EnvPool
+
+    torch.set_num_threads(threads)
+    suite = load_suite(suite_path)
+    _WORKER.update(suite=suite, pool=EnvPool(suite), policy=load_policy(policy_spec))
+
+
+def _run_job(variant_id: str, arm: str, replan: int) -> EpisodeOutcome:
+    suite: Suite = _WORKER["suite"]
+    variant = suite.variant(variant_id)
+    played = variant.clean_twin() if arm == "clean" else variant
+    env = _WORKER["pool"].get(variant.task)
+    out = run_episode(env, _WORKER["policy"], played, replan=replan, arm=arm)
+    # The control arm is stored under its perturbed variant's id, category and level.
+    out.variant_id, out.category, out.level = variant.id, variant.category, variant.level
+    return out
+
+
+def evaluate(
+    suite_path: str | Path,
+    policy_spec: str,
+    results_dir: str | Path,
+    name: str,
+    config: dict[str, Any] | None = None,
+    categories: list[str] | None = None,
+    tasks: list[str] | None = None,
+    workers: int = 1,
+    clean_arm: bool = True,
+    progress: bool = True,
+    replan: int = 8,
+) -> str:
+    """Evaluates `policy_spec` (expert, random or a checkpoint dir) on a suite; returns run_id.
+
+    `config` is stored with the run (the table groups rows by `config["axis"]`); the policy's
+    identity, the replan interval and the episode selection are added to it so that a different
+    policy or protocol is a different run.
+    """
+    suite = load_suite(suite_path)
+    jobs = plan_episodes(suite, categories, tasks, clean_arm)
+    store = Store(results_dir)
+    run_config = {
+        **(config or {}),
+        "policy": policy_identity(policy_spec),
+        "replan": replan,
+        "categories": sorted(categories) if categories else None,
+        "tasks": sorted(tasks) if tasks else None,
+        "clean_arm": clean_arm,
+    }
+    run_id = store.ensure_run(name, run_config, policy_spec, suite.path, suite.raw_hash)
+    done = store.recorded_keys(run_id)
+    todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
+    store.set_status(run_id, "running")
+    try:
+        _execute(store, run_id, suite, policy_spec, todo, workers, replan, progress, len(jobs))
+    except KeyboardInterrupt:
+        store.set_status(run_id, "interrupted")
+        raise
+    store.set_status(run_id, "done")
+    out = Path(results_dir) / "eval" / f"{name}-{run_id}"
+    out.mkdir(parents=True, exist_ok=True)
+    write_eval_info(store, run_id, out / "eval_info.json")
+    return run_id
+
+
+def _execute(
+    store: Store,
+    run_id: str,
+    suite: Suite,
+    policy_spec: str,
+    todo: list[Job],
+    workers: int,
+    replan: int,
+    progress: bool,
+    total: int,
+) -> None:
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=total - len(todo), desc="eval", unit="ep", disable=not progress)
+    tally = {"ok": 0, "n": 0, "err": 0, "t0": time.perf_counter()}
+
+    def record(out: EpisodeOutcome) -> None:
+        fields = {k: v for k, v in asdict(out).items() if k != "queries"}
+        store.record_episode(run_id, EpisodeRecord(**fields))
+        tally["n"] += 1
+        tally["ok"] += bool(out.success)
+        tally["err"] += out.error is not None
+        rate = tally["n"] / max(1e-9, time.perf_counter() - tally["t0"]) * 60
+        bar.set_postfix(
+            success=f"{tally['ok']}/{tally['n']}", errors=tally["err"], ep_per_min=f"{rate:.1f}"
+        )
+        bar.update(1)
+
+    if workers <= 1 or len(todo) <= 1:
+        _init_worker(str(suite.path), policy_spec)
+        for v, arm in todo:
+            record(_run_job(v.id, arm, replan))
+    else:
+        _execute_pool(suite, policy_spec, todo, workers, replan, record)
+    bar.close()
+
+
+def _execute_pool(
+    suite: Suite, policy_spec: str, todo: list[Job], workers: int, replan: int, record: Any
+) -> None:
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(str(suite.path), policy_spec)
+    ) as pool:
+        queue = list(todo)
+        inflight = set()
+        while queue or inflight:
+            while queue and len(inflight) < 2 * workers:
+                v, arm = queue.pop(0)
+                inflight.add(pool.submit(_run_job, v.id, arm, replan))
+            finished, inflight = wait(inflight, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                record(fut.result())

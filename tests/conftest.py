@@ -1,0 +1,32 @@
+"""Shared fixtures. Simulator scenes are expensive to build (seconds each), so tests share them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def quick_suite():
+    from bench.suite import load_suite
+
+    return load_suite(ROOT / "suites" / "quick.yaml")
+
+
+@pytest.fixture(scope="session")
+def full_suite():
+    from bench.suite import load_suite
+
+    return load_suite(ROOT / "suites" / "maniskill_plus.yaml")
+
+
+@pytest.fixture(scope="session")
+def env_pool(quick_suite):
+    from bench.envs import EnvPool
+
+    pool = EnvPool(quick_suite)
+    yield pool
+    pool.close()
