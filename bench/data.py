@@ -48,8 +48,11 @@ class CollectReport:
     seconds: float = 0.0
 
     def summary(self) -> str:
-        parts = [f"{t}: {self.kept[t]} demos ({self.new.get(t, 0)} new, "
-                 f"{self.failed.get(t, 0)} expert failures)" for t in self.kept]
+        parts = [
+            f"{t}: {self.kept[t]} demos ({self.new.get(t, 0)} new, "
+            f"{self.failed.get(t, 0)} expert failures)"
+            for t in self.kept
+        ]
         return "; ".join(parts) + f" in {self.seconds:.1f}s"
 
 
@@ -60,7 +63,10 @@ class _Recorder:
 
     def __init__(self) -> None:
         self.frames: dict[str, list[np.ndarray]] = {
-            "third_person": [], "wrist": [], "third_person_depth": []}
+            "third_person": [],
+            "wrist": [],
+            "third_person_depth": [],
+        }
         self.proprio: list[np.ndarray] = []
         self.ee_pos: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
@@ -75,8 +81,9 @@ class _Recorder:
         if step == 0:
             self._keep(obs)
 
-    def on_step(self, step: int, obs: Observation | None, action: np.ndarray,
-                success: bool) -> None:
+    def on_step(
+        self, step: int, obs: Observation | None, action: np.ndarray, success: bool
+    ) -> None:
         self.actions.append(np.asarray(action, np.float32))
         assert obs is not None
         self._keep(obs)
@@ -102,15 +109,30 @@ def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
 
     suite: Suite = _WORKER["suite"]
     env = _WORKER["pool"].get(task)
-    variant = Variant(f"{task}/{IN_DOMAIN}/train/{seed}", task, IN_DOMAIN, 0, 0, seed, {},
-                      suite.tasks[task].instruction)
+    variant = Variant(
+        f"{task}/{IN_DOMAIN}/train/{seed}",
+        task,
+        IN_DOMAIN,
+        0,
+        0,
+        seed,
+        {},
+        suite.tasks[task].instruction,
+    )
     rec = _Recorder()
     outcome = run_episode(env, ExpertPolicy(), variant, replan=1, observer=rec)
     if not outcome.success:
         return task, seed, None
     tmp = Path(out_dir) / task / f"ep_{seed}.h5.tmp-{os.getpid()}"
-    write_episode(tmp, rec, task=task, seed=seed, instruction=variant.instruction,
-                  control_mode=suite.tasks[task].control_mode, suite_hash=suite.raw_hash)
+    write_episode(
+        tmp,
+        rec,
+        task=task,
+        seed=seed,
+        instruction=variant.instruction,
+        control_mode=suite.tasks[task].control_mode,
+        suite_hash=suite.raw_hash,
+    )
     return task, seed, str(tmp)
 
 
@@ -120,8 +142,13 @@ def write_episode(path: Path, rec: _Recorder, **attrs: Any) -> None:
     with h5py.File(path, "w") as f:
         for key, frames in rec.frames.items():
             arr = np.stack(frames)
-            f.create_dataset(f"obs/{key}", data=arr, chunks=(1, *arr.shape[1:]),
-                             compression="gzip", compression_opts=4)
+            f.create_dataset(
+                f"obs/{key}",
+                data=arr,
+                chunks=(1, *arr.shape[1:]),
+                compression="gzip",
+                compression_opts=4,
+            )
         f.create_dataset("proprio", data=np.stack(rec.proprio))
         f.create_dataset("ee_pos", data=np.stack(rec.ee_pos))
         f.create_dataset("actions", data=np.stack(rec.actions))
@@ -181,8 +208,14 @@ def _seed_stream(suite: Suite, out: Path, task: str) -> Iterator[int]:
         seed += 1
 
 
-def _run_collection(suite: Suite, out: Path, todo: dict[str, int], workers: int,
-                    progress: bool, report: CollectReport) -> None:
+def _run_collection(
+    suite: Suite,
+    out: Path,
+    todo: dict[str, int],
+    workers: int,
+    progress: bool,
+    report: CollectReport,
+) -> None:
     from tqdm import tqdm
 
     bar = tqdm(total=sum(todo.values()), desc="collect", unit="demo", disable=not progress)
@@ -197,8 +230,9 @@ def _run_collection(suite: Suite, out: Path, todo: dict[str, int], workers: int,
         bar.close()
         return
     ctx = get_context("spawn")
-    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=_init_worker,
-                             initargs=(str(suite.path),)) as pool:
+    with ProcessPoolExecutor(
+        max(1, workers), mp_context=ctx, initializer=_init_worker, initargs=(str(suite.path),)
+    ) as pool:
         inflight: set[Future] = set()
         pending = {t: 0 for t in todo}
 
@@ -220,8 +254,15 @@ def _run_collection(suite: Suite, out: Path, todo: dict[str, int], workers: int,
     bar.close()
 
 
-def _accept(out: Path, task: str, seed: int, tmp: str | None, need: dict[str, int],
-            report: CollectReport, bar: Any) -> None:
+def _accept(
+    out: Path,
+    task: str,
+    seed: int,
+    tmp: str | None,
+    need: dict[str, int],
+    report: CollectReport,
+    bar: Any,
+) -> None:
     """Renames a finished episode into place, or marks its seed as a failure."""
     if tmp is None:
         (out / task / f"failed_{seed}").touch()
@@ -262,7 +303,12 @@ def read_episode(path: str | Path, images: bool = True) -> dict[str, Any]:
     return ep
 
 
-def split_of(index_in_task: int) -> str:
+def split_of(index_in_task: int, episodes_in_task: int) -> str:
+    """Every VAL_EVERY-th episode of a task is for validation; a task with fewer episodes (but
+    at least two) gives its last one."""
+    if episodes_in_task < VAL_EVERY:
+        last = episodes_in_task >= 2 and index_in_task == episodes_in_task - 1
+        return "val" if last else "train"
     return "val" if index_in_task % VAL_EVERY == VAL_EVERY - 1 else "train"
 
 
@@ -270,10 +316,14 @@ def split_files(data_dir: str | Path, split: str) -> list[Path]:
     """Episodes of a split; the split is by episode, never by frame."""
     if split not in ("train", "val", "all"):
         raise ValueError(f"split must be train, val or all, got {split!r}")
+    files = episode_files(data_dir)
+    per_task: dict[str, int] = {}
+    for p in files:
+        per_task[p.parent.name] = per_task.get(p.parent.name, 0) + 1
     out, count = [], {}
-    for p in episode_files(data_dir):
+    for p in files:
         i = count[p.parent.name] = count.get(p.parent.name, -1) + 1
-        if split == "all" or split_of(i) == split:
+        if split == "all" or split_of(i, per_task[p.parent.name]) == split:
             out.append(p)
     return out
 
@@ -283,22 +333,28 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
     files = episode_files(out)
     train = split_files(out, "train") or files
     proprio = [read_episode(p, images=False)["proprio"] for p in train]
-    lengths = {episode_key(p): int(read_episode(p, images=False)["actions"].shape[0])
-               for p in files}
+    lengths = {
+        episode_key(p): int(read_episode(p, images=False)["actions"].shape[0]) for p in files
+    }
     allp = np.concatenate(proprio) if proprio else np.zeros((1, 15), np.float32)
     meta = {
         "format_version": FORMAT_VERSION,
-        "suite": str(suite.path), "suite_hash": suite.raw_hash,
-        "tasks": {t: {"instruction": s.instruction, "control_mode": s.control_mode}
-                  for t, s in suite.tasks.items()},
+        "suite": str(suite.path),
+        "suite_hash": suite.raw_hash,
+        "tasks": {
+            t: {"instruction": s.instruction, "control_mode": s.control_mode}
+            for t, s in suite.tasks.items()
+        },
         "resolution": {n: [c.height, c.width] for n, c in suite.cameras.items()},
         "chunk": CHUNK,
-        "action_low": [-1.0] * 4, "action_high": [1.0] * 4,
+        "action_low": [-1.0] * 4,
+        "action_high": [1.0] * 4,
         "proprio_mean": allp.mean(0).tolist(),
         "proprio_std": np.maximum(allp.std(0), 1e-3).tolist(),
         "episodes": lengths,
-        "dataset_hash": hashlib.sha256(json.dumps(lengths, sort_keys=True).encode()
-                                       ).hexdigest()[:16],
+        "dataset_hash": hashlib.sha256(json.dumps(lengths, sort_keys=True).encode()).hexdigest()[
+            :16
+        ],
         "versions": _versions(),
     }
     tmp = out / "meta.json.tmp"
@@ -310,8 +366,10 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
 def load_meta(data_dir: str | Path) -> dict[str, Any]:
     path = Path(data_dir) / "meta.json"
     if not path.is_file():
-        raise UserError(f"{path} is missing: collect the dataset first "
-                        f"(perturbation-suite collect SUITE --out {data_dir})")
+        raise UserError(
+            f"{path} is missing: collect the dataset first "
+            f"(perturbation-suite collect SUITE --out {data_dir})"
+        )
     return json.loads(path.read_text())
 
 
@@ -341,8 +399,9 @@ class WindowDataset:
         chunk: action chunk length.
     """
 
-    def __init__(self, data_dir: str | Path, split: str = "train", teacher: Any = None,
-                 chunk: int = CHUNK) -> None:
+    def __init__(
+        self, data_dir: str | Path, split: str = "train", teacher: Any = None, chunk: int = CHUNK
+    ) -> None:
         self.data_dir, self.split, self.chunk = Path(data_dir), split, chunk
         self.meta = load_meta(data_dir)
         self.files = split_files(data_dir, split)
@@ -352,8 +411,11 @@ class WindowDataset:
         self._mean = np.asarray(self.meta["proprio_mean"], np.float32)
         self._std = np.asarray(self.meta["proprio_std"], np.float32)
         self._episodes: dict[int, dict[str, Any]] = {}
-        self.index = [(i, t) for i, p in enumerate(self.files)
-                      for t in range(self.meta["episodes"][episode_key(p)])]
+        self.index = [
+            (i, t)
+            for i, p in enumerate(self.files)
+            for t in range(self.meta["episodes"][episode_key(p)])
+        ]
 
     def _open_teacher(self, teacher: Any) -> Any:
         if teacher is None or teacher == "none":
@@ -394,15 +456,14 @@ class WindowDataset:
         }
         if self.teacher is not None:
             key = episode_key(self.files[i])
-            item["teacher"] = torch.from_numpy(np.asarray(self.teacher.targets(key, t),
-                                                          np.float32))
+            item["teacher"] = torch.from_numpy(np.asarray(self.teacher.targets(key, t), np.float32))
         return item
 
 
 def _chunk(actions: np.ndarray, t: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Actions t..t+n-1 (already in [-1, 1]); past the end the last action is repeated and the
     steps are marked as padding (losses ignore them)."""
-    real = actions[t:t + n]
+    real = actions[t : t + n]
     out = np.repeat(real[-1:], n, axis=0).astype(np.float32)
     out[: len(real)] = real
     pad = np.ones(n, bool)

@@ -30,3 +30,13 @@ def env_pool(quick_suite):
     pool = EnvPool(quick_suite)
     yield pool
     pool.close()
+
+
+@pytest.fixture(scope="session")
+def quick_dataset(tmp_path_factory):
+    """A tiny real dataset: 3 expert demos per quick-suite task, rendered at 64 px."""
+    from bench.data import collect
+
+    out = tmp_path_factory.mktemp("quick_data")
+    collect(ROOT / "suites" / "quick.yaml", 3, out, workers=1, progress=False)
+    return out
