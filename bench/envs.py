@@ -19,7 +19,6 @@ import numpy as np
 from bench.policy import Observation
 from bench.suite import Suite, Variant
 
-
 CAMERAS = {"third_person": "base_camera", "wrist": "hand_camera"}
 SHADER = os.environ.get("ARPS_SHADER", "minimal")  # lavapipe renders "minimal" fastest
 SCENE_CATEGORIES = ("camera", "light", "background", "layout")  # need a reconfigure
@@ -68,7 +67,11 @@ class SuiteEnv:
             render_backend="sapien_cpu",
             sensor_configs={
                 "base_camera": {"width": cam.width, "height": cam.height, "shader_pack": SHADER},
-                "hand_camera": {"width": wrist.width, "height": wrist.height, "shader_pack": SHADER},
+                "hand_camera": {
+                    "width": wrist.width,
+                    "height": wrist.height,
+                    "shader_pack": SHADER,
+                },
             },
         )
         self._built_scene_key: str | None = None
@@ -139,15 +142,18 @@ class SuiteEnv:
             from bench.perturb.noise import corrupt
 
             seed = v.params["noise_seed"] + self.steps
-            out["third_person"] = corrupt(out["third_person"], v.params["kind"],
-                                          v.params["severity"], seed)
+            out["third_person"] = corrupt(
+                out["third_person"], v.params["kind"], v.params["severity"], seed
+            )
         return out
 
     def camera_params(self) -> dict[str, dict[str, np.ndarray]]:
         """Extrinsics and intrinsics of both cameras as reported by the simulator."""
         params = self._env.get_sensor_params()
-        return {name: {k: v[0].cpu().numpy() for k, v in params[uid].items()}
-                for name, uid in CAMERAS.items()}
+        return {
+            name: {k: v[0].cpu().numpy() for k, v in params[uid].items()}
+            for name, uid in CAMERAS.items()
+        }
 
     def proprio(self) -> np.ndarray:
         """Arm joints (7), TCP position (3) and quaternion (4), gripper opening (1)."""

@@ -12,19 +12,24 @@ from bench.policy import Observation, Policy
 
 
 class RandomPolicy:
-    """Uniform random actions in [-1, 1], seeded by the episode seed (a floor for tables)."""
+    """Uniform random actions in [-1, 1], seeded by the episode seed (a floor for tables).
+
+    With `needs_images=True` (spec `random:images`) it is handed rendered cameras at every query
+    like a pixel policy, which makes it the null policy of harness benchmarks.
+    """
 
     name = "random"
-    needs_images = False
 
-    def __init__(self, chunk: int = 8, action_dim: int = 4) -> None:
-        self.chunk, self.action_dim = chunk, action_dim
+    def __init__(self, chunk: int = 8, action_dim: int = 4, needs_images: bool = False) -> None:
+        self.chunk, self.action_dim, self.needs_images = chunk, action_dim, needs_images
         self._rng = np.random.default_rng(0)
 
     def reset(self, task: str, instruction: str, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
 
     def act(self, obs: Observation) -> np.ndarray:
+        if self.needs_images and not obs.images:
+            raise ValueError("random:images expects rendered cameras")
         return self._rng.uniform(-1, 1, size=(self.chunk, self.action_dim)).astype(np.float32)
 
 
@@ -36,6 +41,8 @@ def load_policy(spec: str) -> Policy:
         return ExpertPolicy()
     if spec == "random":
         return RandomPolicy()
+    if spec == "random:images":
+        return RandomPolicy(needs_images=True)
     path = Path(spec)
     if not (path / "config.json").is_file():
         raise UserError(
@@ -49,7 +56,7 @@ def load_policy(spec: str) -> Policy:
 
 def policy_identity(spec: str) -> str:
     """What makes two policies the same: the name, or a hash of the checkpoint's files."""
-    if spec in ("expert", "random"):
+    if spec in ("expert", "random", "random:images"):
         return spec
     path = Path(spec)
     h = hashlib.sha256()

@@ -44,8 +44,9 @@ class Observer(Protocol):
 
     def on_query(self, step: int, obs: Observation, chunk: np.ndarray, policy: Any) -> None: ...
 
-    def on_step(self, step: int, obs: Observation | None, action: np.ndarray,
-                success: bool) -> None: ...
+    def on_step(
+        self, step: int, obs: Observation | None, action: np.ndarray, success: bool
+    ) -> None: ...
 
 
 class _PolicyError(Exception):
@@ -104,9 +105,17 @@ def run_episode(
     except Exception as err:  # the simulator, or our own harness around it
         error = f"simulator: {type(err).__name__}: {err} [{_where(err)}]"
     return EpisodeOutcome(
-        variant_id=variant.id, arm=arm, task=variant.task, category=variant.category,
-        level=variant.level, seed=variant.seed, success=None if error else success,
-        steps=steps, wall_s=time.perf_counter() - start, error=error, queries=queries,
+        variant_id=variant.id,
+        arm=arm,
+        task=variant.task,
+        category=variant.category,
+        level=variant.level,
+        seed=variant.seed,
+        success=None if error else success,
+        steps=steps,
+        wall_s=time.perf_counter() - start,
+        error=error,
+        queries=queries,
     )
 
 

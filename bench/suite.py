@@ -41,7 +41,9 @@ class ParamSpec:
 
 PARAMS: dict[str, dict[str, ParamSpec]] = {
     "camera": {
-        "azimuth_deg": ParamSpec("number", 0, 90, doc="orbit about the workspace centre, sign seeded"),
+        "azimuth_deg": ParamSpec(
+            "number", 0, 90, doc="orbit about the workspace centre, sign seeded"
+        ),
         "elevation_deg": ParamSpec("number", -30, 45, doc="orbit up (+) or down (-)"),
         "distance_scale": ParamSpec("number", 0.5, 3.0, doc="camera-to-target distance factor"),
         "yaw_deg": ParamSpec("number", 0, 20, doc="in-place yaw, sign seeded"),
@@ -140,8 +142,13 @@ class Variant:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "id": self.id, "task": self.task, "category": self.category, "level": self.level,
-            "index": self.index, "seed": self.seed, "params": self.params,
+            "id": self.id,
+            "task": self.task,
+            "category": self.category,
+            "level": self.level,
+            "index": self.index,
+            "seed": self.seed,
+            "params": self.params,
             "instruction": self.instruction,
         }
 
@@ -171,8 +178,18 @@ class Suite:
         for name in self._task_names(task):
             for k in range(self.in_domain_episodes):
                 vid = f"{name}/{IN_DOMAIN}/L0/{k:03d}"
-                out.append(Variant(vid, name, IN_DOMAIN, 0, k, self.in_domain_seed_start + k, {},
-                                   self.tasks[name].instruction))
+                out.append(
+                    Variant(
+                        vid,
+                        name,
+                        IN_DOMAIN,
+                        0,
+                        k,
+                        self.in_domain_seed_start + k,
+                        {},
+                        self.tasks[name].instruction,
+                    )
+                )
         return out
 
     def variants(self, task: str | None = None, category: str | None = None) -> list[Variant]:
@@ -307,8 +324,12 @@ def _resolve_layout(p: dict[str, Any], rng: np.random.Generator, k: int) -> dict
 
 
 RESOLVERS = {
-    "camera": _resolve_camera, "robot": _resolve_robot, "language": _resolve_language,
-    "light": _resolve_light, "background": _resolve_background, "noise": _resolve_noise,
+    "camera": _resolve_camera,
+    "robot": _resolve_robot,
+    "language": _resolve_language,
+    "light": _resolve_light,
+    "background": _resolve_background,
+    "noise": _resolve_noise,
     "layout": _resolve_layout,
 }
 
@@ -323,7 +344,9 @@ def load_suite(path: str | Path) -> Suite:
     raw = read_yaml(path)
     c = Checker(path)
     top = c.mapping(
-        raw, "", required=("name", "tasks", "cameras", "in_domain", "categories"),
+        raw,
+        "",
+        required=("name", "tasks", "cameras", "in_domain", "categories"),
         optional=("description", "seed"),
     )
     suite = Suite(
@@ -338,8 +361,12 @@ def load_suite(path: str | Path) -> Suite:
         train_seed_start=0,
         categories={},
     )
-    ind = c.mapping(top["in_domain"], "in_domain", required=("episodes",),
-                    optional=("seed_start", "train_seed_start"))
+    ind = c.mapping(
+        top["in_domain"],
+        "in_domain",
+        required=("episodes",),
+        optional=("seed_start", "train_seed_start"),
+    )
     suite.in_domain_episodes = c.integer(ind["episodes"], "in_domain.episodes", 1, 100_000)
     suite.in_domain_seed_start = c.integer(ind.get("seed_start", 0), "in_domain.seed_start", 0)
     suite.train_seed_start = c.integer(
@@ -377,8 +404,12 @@ def _parse_tasks(c: Checker, raw: Any) -> dict[str, TaskSpec]:
         path = f"tasks.{env_id}"
         if env_id not in KNOWN_TASKS:
             c.fail(path, f"a supported ManiSkill task ({', '.join(KNOWN_TASKS)})", env_id)
-        m = c.mapping(spec, path, required=("instruction", "language_bank"),
-                      optional=("max_episode_steps", "control_mode"))
+        m = c.mapping(
+            spec,
+            path,
+            required=("instruction", "language_bank"),
+            optional=("max_episode_steps", "control_mode"),
+        )
         bank = c.mapping(m["language_bank"], f"{path}.language_bank", optional=LANGUAGE_STYLES)
         parsed_bank = {}
         for style, items in bank.items():
@@ -387,10 +418,12 @@ def _parse_tasks(c: Checker, raw: Any) -> dict[str, TaskSpec]:
         out[env_id] = TaskSpec(
             env_id=env_id,
             instruction=c.string(m["instruction"], f"{path}.instruction"),
-            max_episode_steps=c.integer(m.get("max_episode_steps", 100),
-                                        f"{path}.max_episode_steps", 1, 10_000),
-            control_mode=c.string(m.get("control_mode", "pd_ee_delta_pos"),
-                                  f"{path}.control_mode", CONTROL_MODES),
+            max_episode_steps=c.integer(
+                m.get("max_episode_steps", 100), f"{path}.max_episode_steps", 1, 10_000
+            ),
+            control_mode=c.string(
+                m.get("control_mode", "pd_ee_delta_pos"), f"{path}.control_mode", CONTROL_MODES
+            ),
             language_bank=parsed_bank,
         )
     return out
@@ -454,9 +487,14 @@ def _check_language_banks(
             c.fail(f"{path}.levels[{i}].style", "a rewrite style for the language category")
         for env_id, task in tasks.items():
             if style not in task.language_bank:
-                c.fail(f"tasks.{env_id}.language_bank.{style}",
-                       f"a bank of rewrites for style {style!r} used by {path}.levels[{i}]")
+                c.fail(
+                    f"tasks.{env_id}.language_bank.{style}",
+                    f"a bank of rewrites for style {style!r} used by {path}.levels[{i}]",
+                )
             for text in task.language_bank[style]:
                 if text.strip().lower() == task.instruction.strip().lower():
-                    c.fail(f"tasks.{env_id}.language_bank.{style}",
-                           "rewrites that differ from the original instruction", text)
+                    c.fail(
+                        f"tasks.{env_id}.language_bank.{style}",
+                        "rewrites that differ from the original instruction",
+                        text,
+                    )

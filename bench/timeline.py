@@ -1,8 +1,9 @@
 """The report's clip timeline, shared by the dataset, the teacher cache and the models.
 
-A training window at raw step t spans 33 raw frames; 9 are sampled with stride 4 (s0..s8). The causal
-video latent has temporal factor 4, so there are three latent times: current = s0, h=1 <-> s1..s4,
-h=2 <-> s5..s8 (16 raw steps each). Indices past the episode's last frame are clamped to it.
+A training window at raw step t spans 33 raw frames; 9 are sampled with stride 4 (s0..s8). The
+causal video latent has temporal factor 4, so there are three latent times: current = s0,
+h=1 <-> s1..s4, h=2 <-> s5..s8 (16 raw steps each). Indices past the episode's last frame are
+clamped to it.
 """
 
 from __future__ import annotations

@@ -105,8 +105,7 @@ def test_every_corruption_falls_with_severity(env, quick_suite, kind) -> None:
     img = env.render()["third_person"]
     values = [psnr(img, corrupt(img, kind, s, seed=3)) for s in range(1, 6)]
     assert values == sorted(values, reverse=True)
-    assert all(psnr_band(kind, s)[0] <= x <= psnr_band(kind, s)[1]
-               for s, x in enumerate(values, 1))
+    assert all(psnr_band(kind, s)[0] <= x <= psnr_band(kind, s)[1] for s, x in enumerate(values, 1))
 
 
 def test_layout_displaces_the_target_and_adds_distractors(env, full_suite) -> None:

@@ -47,8 +47,7 @@ def test_enumeration_is_stable_and_ids_are_unique() -> None:
 
 
 def test_seeds_do_not_depend_on_how_many_variants_exist(tmp_path: Path) -> None:
-    more = write_variant(tmp_path, lambda r: r["categories"]["camera"].update(
-        variants_per_level=3))
+    more = write_variant(tmp_path, lambda r: r["categories"]["camera"].update(variants_per_level=3))
     before = {v.id: v.seed for v in load_suite(QUICK).variants()}
     after = {v.id: v.seed for v in load_suite(more).variants()}
     assert all(after[k] == s for k, s in before.items())
@@ -75,25 +74,48 @@ def test_level_severity_grows() -> None:
 
 BAD_INPUTS = [
     (lambda r: r.update(colour="red"), "colour", "no unknown key"),
-    (lambda r: r["categories"]["camera"]["levels"][0].update(azimuth_deg="far"),
-     "categories.camera.levels[0].azimuth_deg", "a number"),
-    (lambda r: r["categories"]["camera"]["levels"][0].update(azimuth_deg=400),
-     "categories.camera.levels[0].azimuth_deg", "in [0, 90]"),
-    (lambda r: r["tasks"].update({"OpenDoor-v9": r["tasks"]["PickCube-v1"]}),
-     "tasks.OpenDoor-v9", "supported ManiSkill task"),
-    (lambda r: r["categories"].update(weather={"levels": [{"rain": 1}]}),
-     "categories.weather", "no unknown key"),
-    (lambda r: r["categories"]["light"].update(levels=[]),
-     "categories.light.levels", "at least 1"),
-    (lambda r: r["categories"]["noise"]["levels"][0].update(severity=9),
-     "categories.noise.levels[0].severity", "integer in [1, 5]"),
-    (lambda r: r["categories"]["noise"]["levels"][0].update(kinds=["snow"]),
-     "categories.noise.levels[0].kinds[0]", "one of"),
-    (lambda r: r["categories"]["robot"]["levels"][0].pop("joint_offset_norm"),
-     "categories.robot.levels[0]", "at least one parameter"),
+    (
+        lambda r: r["categories"]["camera"]["levels"][0].update(azimuth_deg="far"),
+        "categories.camera.levels[0].azimuth_deg",
+        "a number",
+    ),
+    (
+        lambda r: r["categories"]["camera"]["levels"][0].update(azimuth_deg=400),
+        "categories.camera.levels[0].azimuth_deg",
+        "in [0, 90]",
+    ),
+    (
+        lambda r: r["tasks"].update({"OpenDoor-v9": r["tasks"]["PickCube-v1"]}),
+        "tasks.OpenDoor-v9",
+        "supported ManiSkill task",
+    ),
+    (
+        lambda r: r["categories"].update(weather={"levels": [{"rain": 1}]}),
+        "categories.weather",
+        "no unknown key",
+    ),
+    (lambda r: r["categories"]["light"].update(levels=[]), "categories.light.levels", "at least 1"),
+    (
+        lambda r: r["categories"]["noise"]["levels"][0].update(severity=9),
+        "categories.noise.levels[0].severity",
+        "integer in [1, 5]",
+    ),
+    (
+        lambda r: r["categories"]["noise"]["levels"][0].update(kinds=["snow"]),
+        "categories.noise.levels[0].kinds[0]",
+        "one of",
+    ),
+    (
+        lambda r: r["categories"]["robot"]["levels"][0].pop("joint_offset_norm"),
+        "categories.robot.levels[0]",
+        "at least one parameter",
+    ),
     (lambda r: r["in_domain"].update(episodes="ten"), "in_domain.episodes", "an integer"),
-    (lambda r: r["tasks"]["PickCube-v1"]["language_bank"].pop("verbose"),
-     "tasks.PickCube-v1.language_bank.verbose", "a bank of rewrites"),
+    (
+        lambda r: r["tasks"]["PickCube-v1"]["language_bank"].pop("verbose"),
+        "tasks.PickCube-v1.language_bank.verbose",
+        "a bank of rewrites",
+    ),
     (lambda r: r.pop("cameras"), "cameras", "required key"),
     (lambda r: r["cameras"]["wrist"].update(width=True), "cameras.wrist.width", "an integer"),
 ]
@@ -119,27 +141,39 @@ def test_yaml_syntax_error_and_missing_file(tmp_path: Path) -> None:
 
 
 def test_cli_exits_2_without_traceback(tmp_path: Path) -> None:
-    path = write_variant(tmp_path, lambda r: r["categories"]["camera"]["levels"][0].update(
-        azimuth_deg=-5))
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "list", str(path)],
-                          capture_output=True, text=True, cwd=ROOT)
+    path = write_variant(
+        tmp_path, lambda r: r["categories"]["camera"]["levels"][0].update(azimuth_deg=-5)
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "list", str(path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert "categories.camera.levels[0].azimuth_deg" in proc.stderr
 
 
 def test_cli_list_counts_and_json() -> None:
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "list", str(QUICK), "--category",
-                           "noise", "--json"], capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "list", str(QUICK), "--category", "noise", "--json"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     lines = [yaml.safe_load(line) for line in proc.stdout.splitlines()]
     assert len(lines) == 2 and all(v["category"] == "noise" for v in lines)
 
 
 def test_parsing_imports_neither_torch_nor_the_simulator() -> None:
-    code = ("import sys; from bench.suite import load_suite; load_suite(sys.argv[1]); "
-            "bad = [m for m in ('torch', 'mani_skill', 'sapien') if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")
-    proc = subprocess.run([sys.executable, "-c", code, str(FULL)], capture_output=True,
-                          text=True, cwd=ROOT)
+    code = (
+        "import sys; from bench.suite import load_suite; load_suite(sys.argv[1]); "
+        "bad = [m for m in ('torch', 'mani_skill', 'sapien') if m in sys.modules]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, str(FULL)], capture_output=True, text=True, cwd=ROOT
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr

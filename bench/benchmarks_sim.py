@@ -1,0 +1,197 @@
+"""Simulator and rollout benchmarks (figures printed by `perturbation-suite benchmark ...`).
+
+- env: per task, the time to make the scene, reset, step physics and render both cameras.
+- render: render on demand vs rendering every step (scripted expert replayed in chunks of 8).
+- harness: an evaluation through the store vs a bare loop of the same steps, renders and calls.
+- workers: episodes/hour of the evaluation with 1 and 2 worker processes.
+"""
+
+from __future__ import annotations
+
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.policy import Observation
+from bench.suite import Variant, load_suite
+
+
+def env_timings(suite_path: str, repeats: int = 20) -> list[dict[str, Any]]:
+    """Milliseconds to make, reset, step and render, per task (medians over `repeats`)."""
+    from bench.envs import SuiteEnv
+
+    suite = load_suite(suite_path)
+    rows = []
+    for task in suite.tasks:
+        t0 = time.perf_counter()
+        env = SuiteEnv(suite, task)
+        make = time.perf_counter() - t0
+        v = suite.in_domain(task)[0]
+        env.reset(v)
+        env.render()  # the first render compiles shaders; not what a rollout pays per frame
+        resets, steps, renders = [], [], []
+        for _ in range(repeats):
+            resets.append(_timed(env.reset, v))
+            steps.append(_timed(env.step, np.zeros(4, np.float32)))
+            renders.append(_timed(env.render))
+        env.close()
+        rows.append({"task": task, "make_s": make, "reset_ms": 1e3 * statistics.median(resets),
+                     "step_ms": 1e3 * statistics.median(steps),
+                     "render_ms": 1e3 * statistics.median(renders)})
+    return rows
+
+
+def _timed(fn: Any, *args: Any) -> float:
+    t = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t
+
+
+class ReplayPolicy:
+    """Replays recorded expert actions in chunks: the scripted expert as a chunking pixel policy
+    (the simulator is deterministic, so the replay succeeds like the expert did)."""
+
+    name, needs_images = "expert-replay", True
+
+    def __init__(self, plans: dict[int, np.ndarray], chunk: int = 8) -> None:
+        self.plans, self.chunk, self.t, self.plan = plans, chunk, 0, np.zeros((1, 4))
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        self.plan, self.t = self.plans[seed], 0
+
+    def act(self, obs: Observation) -> np.ndarray:
+        chunk = self.plan[self.t:self.t + self.chunk]
+        self.t += len(chunk)
+        return chunk if len(chunk) else np.zeros((1, 4), np.float32)
+
+
+class _EveryFrame:
+    every_frame = True
+
+    def on_query(self, *args: Any) -> None:
+        pass
+
+    def on_step(self, *args: Any) -> None:
+        pass
+
+
+def render_on_demand(suite_path: str, task: str, episodes: int = 6, replan: int = 8) -> dict:
+    """Episodes/hour with cameras rendered only at queries vs at every step."""
+    from bench.envs import SuiteEnv
+    from bench.experts import ExpertPolicy
+    from bench.rollout import run_episode
+
+    suite = load_suite(suite_path)
+    env = SuiteEnv(suite, task)
+    variants = suite.in_domain(task)[:episodes]
+    plans = {v.seed: _expert_plan(env, v, ExpertPolicy()) for v in variants}
+    env.reset(variants[0])
+    env.render()
+    out = {}
+    for label, observer in (("on_demand", None), ("every_step", _EveryFrame())):
+        t0, wins = time.perf_counter(), 0
+        for v in variants:
+            o = run_episode(env, ReplayPolicy(plans, replan), v, replan=replan, observer=observer)
+            wins += bool(o.success)
+        out[label] = {"episodes_per_hour": 3600 * len(variants) / (time.perf_counter() - t0),
+                      "successes": wins, "episodes": len(variants)}
+    env.close()
+    out["ratio"] = out["on_demand"]["episodes_per_hour"] / out["every_step"]["episodes_per_hour"]
+    return out
+
+
+def _expert_plan(env: Any, v: Variant, expert: Any) -> np.ndarray:
+    from bench.rollout import run_episode
+
+    actions: list[np.ndarray] = []
+
+    class Keep(_EveryFrame):
+        every_frame = False
+
+        def on_step(self, step: int, obs: Any, action: np.ndarray, success: bool) -> None:
+            actions.append(np.asarray(action, np.float32))
+
+    run_episode(env, expert, v, replan=1, observer=Keep())
+    return np.stack(actions)
+
+
+def harness_overhead(suite_path: str, categories: tuple[str, ...] = ("in_domain",),
+                     replan: int = 8) -> dict:
+    """`evaluate()` (plan, rollouts, store writes, eval_info) vs a bare loop doing the same env
+    steps, renders and policy calls on the same episodes; both build their scenes, after one
+    warm-up render has compiled the shaders."""
+    from bench.envs import EnvPool
+    from bench.evaluate import evaluate, plan_episodes
+    from bench.policies import RandomPolicy
+
+    suite = load_suite(suite_path)
+    variants = [v for v, _ in plan_episodes(suite, categories, clean_arm=False)]
+    warm = EnvPool(suite)
+    warm.get(variants[0].task).reset(variants[0])
+    warm.get(variants[0].task).render()
+    warm.close()
+    t0 = time.perf_counter()
+    pool = EnvPool(suite)
+    _bare_loop(pool, variants, RandomPolicy(needs_images=True), replan)
+    pool.close()
+    bare = time.perf_counter() - t0
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        t0 = time.perf_counter()
+        evaluate(suite_path, "random:images", tmp, "bench", {"axis": "bench"},
+                 categories=list(categories), workers=1, clean_arm=False, progress=False,
+                 replan=replan)
+        harness = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"bare_s": bare, "harness_s": harness, "overhead": harness / bare - 1.0,
+            "episodes": len(variants)}
+
+
+def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> float:
+    import torch
+
+    t0 = time.perf_counter()
+    for v in variants:
+        env = pool.get(v.task)
+        base = env.base
+        base.perturbation = {}
+        base.reset(seed=v.seed)
+        policy.reset(v.task, "", v.seed)
+        steps, success = 0, False
+        while steps < env.max_steps and not success:
+            images = env.render()
+            chunk = policy.act(Observation(images, env.proprio(), "", {}))
+            for a in chunk[:replan]:
+                _, _, _, _, info = base.step(torch.as_tensor(a[None]))
+                steps += 1
+                success = bool(info["success"][0])
+                if success or steps >= env.max_steps:
+                    break
+    return time.perf_counter() - t0
+
+
+def worker_scaling(suite_path: str, task: str, episodes: int = 12) -> dict:
+    """Episodes/hour of `evaluate` with 1 and 2 persistent worker processes."""
+    from bench.evaluate import evaluate
+    from bench.store import Store
+
+    out = {}
+    for workers in (1, 2):
+        tmp = Path(tempfile.mkdtemp())
+        try:
+            t0 = time.perf_counter()
+            evaluate(suite_path, "random:images", tmp, f"w{workers}", {"axis": "bench"},
+                     tasks=[task], workers=workers, progress=False, clean_arm=True)
+            n = len(Store(tmp).episodes_df())
+            out[workers] = {"episodes": n,
+                            "episodes_per_hour": 3600 * n / (time.perf_counter() - t0)}
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    out["speedup"] = out[2]["episodes_per_hour"] / out[1]["episodes_per_hour"]
+    return out
