@@ -498,3 +498,26 @@ def _check_language_banks(
                         "rewrites that differ from the original instruction",
                         text,
                     )
+
+
+def describe_levels(path: str | Path) -> str:
+    """A Markdown table: category, parameter, allowed range, meaning and the value per level."""
+    suite = load_suite(path)
+    levels = sorted({lv.level for c in suite.categories.values() for lv in c.levels})
+    head = "| category | parameter | allowed | meaning | " + " | ".join(f"L{n}" for n in levels)
+    lines = [head + " |", "|" + "---|" * (4 + len(levels))]
+    for cat in suite.categories.values():
+        by_level = {lv.level: lv.params for lv in cat.levels}
+        for name, spec in PARAMS[cat.name].items():
+            allowed = (f"{spec.lo:g}..{spec.hi:g}" if spec.kind in ("number", "integer")
+                       else "true/false" if spec.kind == "bool" else " / ".join(spec.choices))
+            cells = [_fmt(by_level.get(n, {}).get(name, "")) for n in levels]
+            lines.append(f"| {cat.name} | `{name}` | {allowed} | {spec.doc} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, list):
+        return "all" if set(value) == set(NOISE_KINDS) else ", ".join(map(str, value))
+    return f"{value:g}" if isinstance(value, float) else str(value)

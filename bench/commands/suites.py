@@ -40,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--out", required=True, help="output PNG path")
     p.add_argument("--scale", type=int, default=3, help="pixel upscaling factor")
     p.set_defaults(func=cmd_render)
+    register_describe(sub)
 
 
 def _variant(suite_path: str, variant_id: str):  # noqa: ANN202
@@ -86,4 +87,19 @@ def cmd_render(args: argparse.Namespace) -> int:
     suite, v = _variant(args.suite, args.variant_id)
     path = render_side_by_side(suite, v, args.out, scale=args.scale)
     print(f"wrote {path}")
+    return 0
+
+
+def register_describe(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("describe", help="Markdown table of a suite's levels",
+                       description="Print every perturbation parameter, its allowed range and its "
+                       "value at each level of the suite, as Markdown.")
+    p.add_argument("suite", help="suite YAML file")
+    p.set_defaults(func=cmd_describe)
+
+
+def cmd_describe(args: argparse.Namespace) -> int:
+    from bench.suite import describe_levels
+
+    print(describe_levels(args.suite))
     return 0
