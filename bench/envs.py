@@ -10,7 +10,6 @@ k steps pays for k-times fewer images.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +19,6 @@ from bench.policy import Observation
 from bench.suite import Suite, Variant
 
 CAMERAS = {"third_person": "base_camera", "wrist": "hand_camera"}
-SHADER = os.environ.get("ARPS_SHADER", "minimal")  # lavapipe renders "minimal" fastest
 SCENE_CATEGORIES = ("camera", "light", "background", "layout")  # need a reconfigure
 _CLASSES: dict[str, type] = {}
 
@@ -66,12 +64,8 @@ class SuiteEnv:
             sim_backend="cpu",
             render_backend="sapien_cpu",
             sensor_configs={
-                "base_camera": {"width": cam.width, "height": cam.height, "shader_pack": SHADER},
-                "hand_camera": {
-                    "width": wrist.width,
-                    "height": wrist.height,
-                    "shader_pack": SHADER,
-                },
+                "base_camera": {"width": cam.width, "height": cam.height},
+                "hand_camera": {"width": wrist.width, "height": wrist.height},
             },
         )
         self._built_scene_key: str | None = None
