@@ -55,10 +55,24 @@ BASELINE_ROWS = {"fast_wam": "Fast-WAM"}
 """Our row name -> method name in the report's `libero_plus` / `libero` tables."""
 
 ROW_ORDER = (
-    "default", "teacher_none", "teacher_vggt", "teacher_dinov2", "states_16", "states_64",
-    "states_128", "layer_1", "layer_30", "present_only", "near_future_only", "delta_only",
-    "absolute_only", "detach_video", "no_video_loss", "jepa_dense", "fast_wam",
-)  # fmt: skip
+    "default",
+    "teacher_none",
+    "teacher_vggt",
+    "teacher_dinov2",
+    "states_16",
+    "states_64",
+    "states_128",
+    "layer_1",
+    "layer_30",
+    "present_only",
+    "near_future_only",
+    "delta_only",
+    "absolute_only",
+    "detach_video",
+    "no_video_loss",
+    "jepa_dense",
+    "fast_wam",
+)
 """Published rows in the report's order (Tables 4 and 9, then the Fast-WAM baseline)."""
 
 
@@ -139,14 +153,13 @@ def load_reference(path: str | Path = REFERENCE_PATH) -> dict[str, PublishedRow]
 
 def published_row_name(name: str) -> str | None:
     """The published row our row `name` sits beside (see the module's table), or None."""
-    if name in BASELINE_ROWS:
-        return name
     if name.startswith("teacher_"):
         teacher = TEACHER_ALIASES.get(name.removeprefix("teacher_"))
         if teacher is None:
             return None
         name = f"teacher_{teacher}"
-    return ROW_ALIASES.get(name, name)
+    name = ROW_ALIASES.get(name, name)
+    return name if name in ROW_ORDER else None
 
 
 def published_for(name: str, reference: dict[str, PublishedRow]) -> PublishedRow | None:

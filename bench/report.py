@@ -13,7 +13,11 @@ Definitions (the Markdown file repeats them):
 - Δ vs default is the paired difference over matched episodes (same variant, arm and seed, neither
   an error), with Newcombe's paired interval and the exact McNemar p-value; `*` marks p < 0.05.
 
-All aggregation is SQL GROUP BY plus vectorised pandas over the resulting counts.
+Columns appear for the tasks and categories the store holds episodes of. Rows are grouped by
+the run config's `axis` in the report's order (Fast-WAM `baseline` and the scripted `reference`
+last). The store is read in one covering-index scan that groups every run's episodes by variant,
+arm and seed into bit masks (one bit per run); counts and matched pairs are then vectorised numpy
+and pandas over those groups, never Python loops over episodes.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from bench.reference import (
     CATEGORIES,
     REFERENCE_LABEL,
     ROW_ORDER,
+    PublishedRow,
     load_reference,
     published_for,
     published_row_name,
@@ -57,22 +62,19 @@ AVERAGE, TOTAL = "average", "total"
 COUNT_COLUMNS = ["n_episodes", "n_valid", "n_success"]
 PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]
 
-_COUNTS_SQL = """
-SELECT run_id, arm, category, task, level, COUNT(*) AS n_episodes, COUNT(success) AS n_valid,
-       COALESCE(SUM(success), 0) AS n_success
-FROM episodes WHERE run_id IN ({ids}) GROUP BY run_id, arm, category, task, level
+# One scan of the episodes in (variant, arm, seed) order (the episodes_by_variant index, no sort):
+# one row per matched episode group, with bit i of each mask standing for run i of
+# temp.selected_runs. `valid` marks episodes without error (success is NULL exactly for errors).
+_MASKS_SQL = """
+SELECT e.arm, e.task, e.category, e.level,
+       SUM(1 << r.idx) AS present,
+       SUM((e.success IS NOT NULL) << r.idx) AS valid,
+       SUM(COALESCE(e.success, 0) << r.idx) AS won
+FROM episodes AS e CROSS JOIN temp.selected_runs AS r ON r.run_id = e.run_id
+GROUP BY e.variant_id, e.arm, e.seed, e.task, e.category, e.level
 """
-
-# Matched pairs against the default run; success is NULL exactly for errors, so those drop out.
-_PAIRS_SQL = """
-SELECT e.run_id, e.arm, e.category, e.task, COUNT(*) AS n_pairs,
-       SUM(e.success AND d.success) AS both, SUM(e.success > d.success) AS only_run,
-       SUM(e.success < d.success) AS only_default
-FROM episodes AS e JOIN episodes AS d
-  ON d.run_id = ? AND d.variant_id = e.variant_id AND d.arm = e.arm AND d.seed = e.seed
-WHERE e.run_id IN ({ids}) AND e.success IS NOT NULL AND d.success IS NOT NULL
-GROUP BY e.run_id, e.arm, e.category, e.task
-"""
+MASK_BITS = 62  # runs per scan: the masks are sums of distinct bits in a signed 64-bit integer
+KEYS = ["arm", "category", "task", "level"]
 
 
 @dataclass
@@ -166,6 +168,8 @@ def select_runs(store: Store, suite_hash: str | None = None) -> tuple[pd.DataFra
     for _, row in dupes.iterrows():
         notes.append(f"run {row.run_id} also named {row['name']!r} left out: a newer run has it")
     runs = runs.drop_duplicates("name", keep="last").copy()
+    for _, row in runs[runs["status"] != "done"].iterrows():
+        notes.append(f"run {row['name']!r} ({row.run_id}) has status {row.status!r}: partial")
     runs["axis"] = [_axis_of(n, c) for n, c in zip(runs["name"], runs["config_json"], strict=True)]
     order = sorted(
         range(len(runs)), key=lambda i: _row_sort_key(runs["axis"].iloc[i], runs["name"].iloc[i])
@@ -186,7 +190,7 @@ def _with_rates(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
-def _group_frames(df: pd.DataFrame, values: list[str], by_level: bool = False) -> pd.DataFrame:
+def _group_frames(df: pd.DataFrame, values: list[str]) -> pd.DataFrame:
     """Sums `values` of per-(run, arm, category, task[, level]) rows into the table's groups.
 
     Returns run_id, group, column and the summed values.
@@ -250,12 +254,85 @@ def _ordered_categories(found: set[str]) -> list[str]:
     return [c for c in CATEGORIES if c in found] + sorted(found - set(CATEGORIES))
 
 
+def _bits(masks: pd.Series, runs: int) -> np.ndarray:
+    """bool [rows, runs]: bit i of every mask."""
+    values = masks.to_numpy(dtype=np.int64)[:, None]
+    return ((values >> np.arange(runs, dtype=np.int64)) & 1).astype(bool)
+
+
+def _long(
+    keys: pd.DataFrame, run_ids: list[str], by: list[str], **matrices: np.ndarray
+) -> pd.DataFrame:
+    """Sums bool [rows, runs] matrices per `by` key and run: run_id, *by, one column per matrix."""
+    frames = []
+    for name, matrix in matrices.items():
+        wide = pd.DataFrame(matrix.astype(np.int64), columns=run_ids)
+        summed = pd.concat([keys[by], wide], axis=1).groupby(by, sort=False).sum()
+        summed.columns.name = "run_id"
+        frames.append(summed.stack().rename(name))
+    return pd.concat(frames, axis=1).reset_index()
+
+
+def _fetch_counts(
+    store: Store, run_ids: list[str], default_run_id: str | None
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Episode counts per (run, arm, category, task, level) and matched-pair counts per
+    (run, arm, category, task) against the default run (empty without one).
+
+    Runs are scanned MASK_BITS at a time (the default in every scan); pairs match on variant,
+    arm and seed, and pair only episodes where neither ended in an error.
+    """
+    others = [r for r in run_ids if r != default_run_id]
+    lead = [default_run_id] if default_run_id is not None else []
+    step = MASK_BITS - len(lead)
+    counts, pairs = [], []
+    for start in range(0, max(len(others), 1), step):
+        chunk = lead + others[start : start + step]
+        groups = store.query_df(_MASKS_SQL, selected_runs=chunk)
+        if groups.empty:
+            continue
+        present = _bits(groups["present"], len(chunk))
+        valid, won = _bits(groups["valid"], len(chunk)), _bits(groups["won"], len(chunk))
+        first = 0 if start == 0 or not lead else 1  # count the default once
+        counts.append(
+            _long(
+                groups,
+                chunk[first:],
+                KEYS,
+                n_episodes=present[:, first:],
+                n_valid=valid[:, first:],
+                n_success=won[:, first:],
+            )
+        )
+        if lead and len(chunk) > 1:
+            paired = valid[:, 1:] & valid[:, :1]
+            run_won, default_won = won[:, 1:], won[:, :1]
+            pairs.append(
+                _long(
+                    groups,
+                    chunk[1:],
+                    KEYS[:3],
+                    n_pairs=paired,
+                    both=paired & run_won & default_won,
+                    only_run=paired & run_won & ~default_won,
+                    only_default=paired & ~run_won & default_won,
+                )
+            )
+    empty_counts = pd.DataFrame(columns=["run_id", *KEYS, *COUNT_COLUMNS])
+    empty_pairs = pd.DataFrame(columns=["run_id", *KEYS[:3], *PAIR_COLUMNS])
+    return (
+        pd.concat(counts, ignore_index=True) if counts else empty_counts,
+        pd.concat(pairs, ignore_index=True) if pairs else empty_pairs,
+    )
+
+
 def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
     """Aggregates the store into the ablation table of one suite (see the module docstring)."""
     runs, notes = select_runs(store, suite_hash)
     run_ids = list(runs["run_id"])
-    ids_sql = ",".join("?" * len(run_ids))
-    counts = store.query_df(_COUNTS_SQL.format(ids=ids_sql), run_ids)
+    default = runs.loc[runs["name"] == DEFAULT_ROW, "run_id"]
+    default_run_id = str(default.iloc[0]) if len(default) else None
+    counts, pairs = _fetch_counts(store, run_ids, default_run_id)
     if counts.empty:
         raise UserError(
             f"{store.path}: the {len(run_ids)} run(s) of suite {runs['suite_hash'].iloc[0]} have "
@@ -277,8 +354,6 @@ def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
     levels = perturbed.groupby(["run_id", "category", "level"], as_index=False)[COUNT_COLUMNS].sum()
     levels = names.merge(_with_rates(levels), on="run_id")
 
-    default = runs.loc[runs["name"] == DEFAULT_ROW, "run_id"]
-    default_run_id = str(default.iloc[0]) if len(default) else None
     others = [r for r in run_ids if r != default_run_id]
     if default_run_id is None:
         notes.append(
@@ -287,10 +362,6 @@ def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
         )
         deltas = pd.DataFrame(columns=["run_id", "name", "group", "column", *PAIR_COLUMNS])
     else:
-        sql = _PAIRS_SQL.format(ids=",".join("?" * len(others)))
-        pairs = store.query_df(sql, [default_run_id, *others]) if others else pd.DataFrame()
-        if pairs.empty:
-            pairs = pd.DataFrame(columns=["run_id", "arm", "category", "task", *PAIR_COLUMNS])
         pairs = _complete(_group_frames(pairs, PAIR_COLUMNS), others, table_columns, PAIR_COLUMNS)
         deltas = names.merge(_deltas(pairs), on="run_id", how="right")
     return AblationTable(
@@ -353,8 +424,8 @@ def display_frame(table: AblationTable, group: str, with_deltas: bool = True) ->
             deltas = table.deltas[
                 (table.deltas["group"] == group) & (table.deltas["column"] == column)
             ]
-            text = dict(zip(deltas["run_id"], deltas.apply(format_delta, axis=1), strict=True))
-            out[f"Δ {_label(group, column)}"] = out["run_id"].map(text).fillna("—")
+            text = {row["run_id"]: format_delta(row) for _, row in deltas.iterrows()}
+            out[f"Δ {_label(group, column)}"] = [text.get(r, "—") for r in out["run_id"]]
     return out.drop(columns="run_id")
 
 
@@ -373,25 +444,27 @@ def reference_frame(table: AblationTable) -> pd.DataFrame:
     for run_id, name in zip(table.runs["run_id"], table.runs["name"], strict=True):
         published = published_for(name, reference)
         row = {"Run": name, "Published row": published.source if published else "—"}
-
-        def pair(label: str, ours: float, theirs: float | None, row: dict = row) -> None:
+        columns = [("In-domain avg", "in_domain", AVERAGE)]
+        columns += [(cat, "perturbed", cat) for cat in table.categories]
+        columns += [("Total", "perturbed", TOTAL)]
+        for label, group, column in columns:
+            ours = rates[(run_id, group, column)]
+            theirs = _published_value(published, group, column)
             row[f"{label} ours"] = "—" if pd.isna(ours) else _pct(ours)
             row[f"{label} published"] = "—" if theirs is None else f"{theirs:.1f}"
-
-        pair(
-            "In-domain avg",
-            rates[(run_id, "in_domain", AVERAGE)],
-            published.in_domain_average if published else None,
-        )
-        for cat in table.categories:
-            pair(
-                cat,
-                rates[(run_id, "perturbed", cat)],
-                published.categories.get(cat) if published else None,
-            )
-        pair("Total", rates[(run_id, "perturbed", TOTAL)], published.total if published else None)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _published_value(published: PublishedRow | None, group: str, column: str) -> float | None:
+    """The published percent beside one of our cells, or None (clean arm, per-task columns)."""
+    if published is None:
+        return None
+    if group == "perturbed":
+        return published.total if column == TOTAL else published.categories.get(column)
+    if group == "in_domain" and column == AVERAGE:
+        return published.in_domain_average
+    return None
 
 
 def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
@@ -407,11 +480,7 @@ def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
         values, sources = [], []
         for name, group, column in zip(tidy["name"], tidy["group"], tidy["column"], strict=True):
             row = published_for(name, published)
-            value = None
-            if row is not None and group == "perturbed":
-                value = row.total if column == TOTAL else row.categories.get(column)
-            elif row is not None and group == "in_domain" and column == AVERAGE:
-                value = row.in_domain_average
+            value = _published_value(row, group, column)
             values.append(np.nan if value is None else value / 100)
             sources.append(row.source if row is not None and value is not None else "")
         tidy["published_rate"], tidy["published_source"] = values, sources
@@ -566,11 +635,29 @@ def write_table(
     return paths
 
 
-def summary_lines(table: AblationTable) -> list[str]:
-    """A compact text summary for the terminal: in-domain average, Total and their Δ."""
-    main = main_frame(table)
-    keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", "Total", "Δ Total"]
-    return _markdown(main[[c for c in keep if c in main.columns]]).splitlines()
+@dataclass
+class TableReport:
+    """The table and the files written for it (what the `table` command reports)."""
+
+    table: AblationTable
+    written: WrittenTable
+    reference: bool
+
+    def summary_lines(self) -> list[str]:
+        """A compact terminal summary: in-domain average, Total, their Δ, notes and files."""
+        main = main_frame(self.table)
+        keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", "Total", "Δ Total"]
+        lines = _markdown(main[[c for c in keep if c in main.columns]]).splitlines()
+        if self.reference:
+            ref = reference_frame(self.table)[
+                ["Run", "Published row", "Total ours", "Total published"]
+            ]
+            lines += ["", f"Total beside the {REFERENCE_LABEL}:"]
+            lines += _markdown(ref).splitlines()
+        lines += [f"note: {n}" for n in self.table.notes]
+        w = self.written
+        lines += ["wrote " + ", ".join(str(p) for p in (w.markdown, w.csv, w.latex, *w.plots))]
+        return lines
 
 
 def make_table(
@@ -578,8 +665,10 @@ def make_table(
     out_dir: str | os.PathLike[str] | None = None,
     reference: bool = False,
     suite_hash: str | None = None,
-) -> tuple[AblationTable, WrittenTable]:
-    """build_table + write_table over the store in results_dir (the `table` command)."""
+) -> TableReport:
+    """build_table + write_table over the store in results_dir (the `table` command); out_dir
+    defaults to results_dir."""
     store = Store(results_dir, create=False)
     table = build_table(store, suite_hash=suite_hash)
-    return table, write_table(table, out_dir if out_dir is not None else results_dir, reference)
+    written = write_table(table, out_dir if out_dir is not None else results_dir, reference)
+    return TableReport(table, written, reference)

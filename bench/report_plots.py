@@ -17,6 +17,12 @@ if TYPE_CHECKING:
     from bench.report import AblationTable
 
 
+def _colours(n: int) -> list:
+    """Distinct colours for n runs (tab10, or tab20 beyond ten runs)."""
+    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
 def _save(fig: plt.Figure, path: Path) -> Path:
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
     fig.savefig(tmp, dpi=120, bbox_inches="tight")
@@ -33,13 +39,13 @@ def plot_categories(table: AblationTable, path: Path) -> Path:
     width = 0.8 / max(len(names), 1)
     fig, ax = plt.subplots(figsize=(max(8.0, 0.35 * len(columns) * len(names)), 4.5))
     x = np.arange(len(columns))
+    colours = _colours(len(names))
     for i, (run_id, name) in enumerate(zip(table.runs["run_id"], names, strict=True)):
         run = cells[cells["run_id"] == run_id].set_index("column").reindex(columns)
         rate = 100 * run["rate"].to_numpy(dtype=float)
         err = 100 * np.abs(np.vstack([run["rate"] - run["ci_low"], run["ci_high"] - run["rate"]]))
-        ax.bar(
-            x - 0.4 + (i + 0.5) * width, rate, width, yerr=err.astype(float), capsize=2, label=name
-        )
+        offset = x - 0.4 + (i + 0.5) * width
+        ax.bar(offset, rate, width, yerr=err, capsize=2, label=name, color=colours[i])
     ax.set_xticks(x, [c if c != "total" else "Total" for c in columns])
     ax.set_ylabel("success under perturbation (%)")
     ax.set_ylim(0, 105)
@@ -61,15 +67,23 @@ def plot_levels(table: AblationTable, path: Path) -> Path:
     cols = min(4, len(categories))
     rows = -(-len(categories) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.2 * rows), squeeze=False, sharey=True)
+    colours = _colours(len(table.runs))
     for ax, category in zip(axes.flat, categories, strict=False):
         sub = table.levels[table.levels["category"] == category]
-        for run_id, name in zip(table.runs["run_id"], table.runs["name"], strict=True):
+        runs = zip(table.runs["run_id"], table.runs["name"], colours, strict=True)
+        for run_id, name, colour in runs:
             run = sub[(sub["run_id"] == run_id) & (sub["n_valid"] > 0)].sort_values("level")
             if run.empty:
                 continue
             err = 100 * np.vstack([run["rate"] - run["ci_low"], run["ci_high"] - run["rate"]])
             ax.errorbar(
-                run["level"], 100 * run["rate"], yerr=np.abs(err), marker="o", capsize=2, label=name
+                run["level"],
+                100 * run["rate"],
+                yerr=np.abs(err),
+                marker="o",
+                capsize=2,
+                label=name,
+                color=colour,
             )
         ax.set_title(category)
         ax.set_xlabel("level")

@@ -76,7 +76,10 @@ CREATE TABLE IF NOT EXISTS episodes (
     CHECK ((error IS NULL) = (success IS NOT NULL))
 ) WITHOUT ROWID;
 CREATE INDEX IF NOT EXISTS runs_by_name ON runs(name);
-CREATE INDEX IF NOT EXISTS episodes_by_cell ON episodes(run_id, arm, category, task, level);
+-- The table's one scan: episodes of every run grouped by (variant, arm, seed) in index order,
+-- covering (the primary-key columns, run_id included, are part of every index entry).
+CREATE INDEX IF NOT EXISTS episodes_by_variant
+    ON episodes(variant_id, arm, seed, task, category, level, success);
 """
 
 _EPISODE_UPSERT = """
@@ -129,9 +132,20 @@ class EpisodeRecord:
     def row(self, run_id: str, created_at: str) -> tuple[Any, ...]:
         """The values of an `episodes` row, in `_EPISODE_UPSERT` order."""
         success = None if self.success is None else int(bool(self.success))
-        return (run_id, self.variant_id, self.arm, self.task, self.category, int(self.level),
-                int(self.seed), success, int(self.steps), float(self.wall_s), self.error,
-                created_at)  # fmt: skip
+        return (
+            run_id,
+            self.variant_id,
+            self.arm,
+            self.task,
+            self.category,
+            int(self.level),
+            int(self.seed),
+            success,
+            int(self.steps),
+            float(self.wall_s),
+            self.error,
+            created_at,
+        )
 
 
 EPISODE_FIELDS = tuple(f.name for f in fields(EpisodeRecord))
@@ -170,8 +184,11 @@ def code_version() -> str:
         try:
             out = subprocess.run(
                 ["git", "-C", str(repo), "describe", "--always", "--dirty", "--tags"],
-                capture_output=True, text=True, timeout=10, check=True,
-            )  # fmt: skip
+                capture_output=True,
+                text=True,
+                timeout=10,
+                check=True,
+            )
             if out.stdout.strip():
                 return out.stdout.strip()
         except (OSError, subprocess.SubprocessError):
@@ -251,7 +268,9 @@ class Store:
     def _init_schema(self) -> None:
         try:
             self._set_wal()
-            self._with_retry(self._create_tables)
+            # Only a new or older store needs the write lock that creating tables takes.
+            if self._conn().execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
+                self._with_retry(self._create_tables)
         except sqlite3.DatabaseError as err:
             raise UserError(f"{self.path} is not a readable results store: {err}") from err
 
@@ -307,9 +326,19 @@ class Store:
         run_id = make_run_id(cfg_hash, suite_hash)
         version = code_version if code_version is not None else _current_code_version()
         stamp = now_iso()
-        row = (run_id, name, cfg_json, cfg_hash, version, policy,
-               None if suite_path is None else str(suite_path), suite_hash, stamp, stamp,
-               "created")  # fmt: skip
+        row = (
+            run_id,
+            name,
+            cfg_json,
+            cfg_hash,
+            version,
+            policy,
+            None if suite_path is None else str(suite_path),
+            suite_hash,
+            stamp,
+            stamp,
+            "created",
+        )
         self._with_retry(
             lambda c: c.execute(
                 "INSERT INTO runs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
@@ -354,7 +383,9 @@ class Store:
     def record_episodes(self, run_id: str, records: Iterable[EpisodeRecord]) -> int:
         """Stores many episodes in one transaction; returns how many."""
         stamp = now_iso()
-        rows = [r.row(run_id, stamp) for r in records]
+        # Key order makes the inserts sequential in the primary-key B-tree (3x faster in bulk);
+        # the sort is stable, so of two records with one key the later still wins.
+        rows = sorted((r.row(run_id, stamp) for r in records), key=lambda row: (row[1], row[2]))
         if not rows:
             return 0
 
@@ -384,9 +415,26 @@ class Store:
 
     # -- queries ------------------------------------------------------------------------------
 
-    def query_df(self, sql: str, params: Iterable[Any] = ()) -> pd.DataFrame:
-        """Runs a read-only query and returns its result as a DataFrame."""
-        return pd.read_sql_query(sql, self._conn(), params=tuple(params))
+    def query_df(
+        self, sql: str, params: Iterable[Any] = (), selected_runs: list[str] | None = None
+    ) -> pd.DataFrame:
+        """Runs a read-only query and returns its result as a DataFrame.
+
+        With `selected_runs`, the query can join `temp.selected_runs(run_id, idx)`: those run ids
+        with their positions in the list (a per-connection table, so threads do not collide).
+        """
+        conn = self._conn()
+        if selected_runs is not None:
+            conn.execute(
+                "CREATE TEMP TABLE IF NOT EXISTS selected_runs "
+                "(run_id TEXT PRIMARY KEY, idx INTEGER NOT NULL) WITHOUT ROWID"
+            )
+            conn.execute("DELETE FROM temp.selected_runs")
+            conn.executemany(
+                "INSERT INTO temp.selected_runs VALUES (?, ?)",
+                [(run_id, i) for i, run_id in enumerate(selected_runs)],
+            )
+        return pd.read_sql_query(sql, conn, params=tuple(params))
 
     def runs_df(self) -> pd.DataFrame:
         """Every run, oldest first."""
@@ -437,15 +485,19 @@ def eval_info(store: Store, run_id: str) -> dict[str, Any]:
     eps = store.episodes_df([run_id])
     per_episode = [
         {
-            "variant_id": r.variant_id, "arm": r.arm, "task": r.task, "category": r.category,
-            "level": int(r.level), "seed": int(r.seed),
+            "variant_id": r.variant_id,
+            "arm": r.arm,
+            "task": r.task,
+            "category": r.category,
+            "level": int(r.level),
+            "seed": int(r.seed),
             "success": None if pd.isna(r.success) else bool(r.success),
             "steps": None if pd.isna(r.steps) else int(r.steps),
             "wall_s": None if pd.isna(r.wall_s) else float(r.wall_s),
             "error": None if pd.isna(r.error) else str(r.error),
         }
         for r in eps.itertuples(index=False)
-    ]  # fmt: skip
+    ]
     per_task = [
         {"task": task, "arm": arm, **_rate_block(g)}
         for (task, arm), g in eps.groupby(["task", "arm"], sort=True)

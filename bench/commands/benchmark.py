@@ -1,0 +1,163 @@
+"""`perturbation-suite benchmark <name>`: speed benchmarks that print their figures.
+
+Each benchmark is one entry of BENCHMARKS (a name, its arguments and a function returning the
+figures); `benchmark all` runs every entry with its default arguments. Add a benchmark by
+appending an entry.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Benchmark:
+    """One `benchmark` subcommand."""
+
+    name: str
+    """Subcommand name."""
+    help: str
+    """One-line description, including the speed bar it is measured against."""
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    """Adds the benchmark's flags (each with a default, so `benchmark all` can run it)."""
+    run: Callable[[argparse.Namespace], list[str]]
+    """Runs it and returns the lines to print (the figures)."""
+
+
+# -- table ---------------------------------------------------------------------------------------
+
+TABLE_BAR_S = 5.0  # the ablation table over 1,000,000 episodes builds in at most this long
+
+
+def _table_arguments(parser: argparse.ArgumentParser) -> None:
+    from bench.report_benchmark import TableBenchmarkArgs
+
+    defaults = TableBenchmarkArgs()
+    parser.add_argument("--rows", type=int, default=defaults.rows, help="synthetic episode rows")
+    parser.add_argument("--runs", type=int, default=defaults.runs, help="runs (table rows)")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of the outcomes")
+    parser.add_argument(
+        "--write", action="store_true", help="also time writing the files and plots"
+    )
+
+
+def _table_run(args: argparse.Namespace) -> list[str]:
+    from bench.report_benchmark import TableBenchmarkArgs, benchmark_table
+
+    figures = benchmark_table(TableBenchmarkArgs(args.rows, args.runs, args.seed, args.write))
+    rows, build = int(figures["rows"]), figures["build_s"]
+    verdict = "within" if build <= TABLE_BAR_S else "OVER"
+    lines = [
+        f"table: {rows:,} synthetic episodes over {int(figures['runs'])} runs "
+        f"(generated and stored in {figures['generate_s']:.1f} s)",
+        f"table: build_table {build:.2f} s wall, {figures['build_cpu_s']:.2f} s CPU ({verdict} "
+        f"the {TABLE_BAR_S:.0f} s bar at 1,000,000 rows)",
+    ]
+    if "write_s" in figures:
+        lines.append(f"table: write_table (md, csv, tex, 2 png) {figures['write_s']:.2f} s")
+    return lines
+
+
+# -- simulator and rollouts (bench/benchmarks_sim.py) --------------------------------------------
+
+RENDER_BAR = 3.0  # render on demand: >= 3x the episodes/hour of rendering every step
+HARNESS_BAR = 0.10  # the evaluation harness: <= 10 % slower than a bare loop
+WORKERS_BAR = 1.7  # 2 workers on 2 cores: >= 1.7x the episodes/hour of 1
+
+
+def _suite_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", default="suites/quick.yaml", help="suite YAML file")
+    parser.add_argument("--task", default="PushCube-v1", help="task (where one is used)")
+
+
+def _env_run(args: argparse.Namespace) -> list[str]:
+    from bench.benchmarks_sim import env_timings
+
+    return [f"env {r['task']}: make {r['make_s']:.2f} s, reset {r['reset_ms']:.1f} ms, "
+            f"step {r['step_ms']:.2f} ms, render (2 cameras) {r['render_ms']:.1f} ms"
+            for r in env_timings(args.suite)]
+
+
+def _render_run(args: argparse.Namespace) -> list[str]:
+    from bench.benchmarks_sim import render_on_demand
+
+    r = render_on_demand(args.suite, args.task)
+    a, b = r["on_demand"], r["every_step"]
+    verdict = "meets" if r["ratio"] >= RENDER_BAR else "BELOW"
+    return [f"render: on demand {a['episodes_per_hour']:.0f} ep/h "
+            f"({a['successes']}/{a['episodes']} successes), every step "
+            f"{b['episodes_per_hour']:.0f} ep/h ({b['successes']}/{b['episodes']})",
+            f"render: ratio {r['ratio']:.2f}x ({verdict} the {RENDER_BAR:.0f}x bar; expert "
+            "replayed in chunks of 8)"]
+
+
+def _harness_run(args: argparse.Namespace) -> list[str]:
+    from bench.benchmarks_sim import harness_overhead
+
+    r = harness_overhead(args.suite)
+    verdict = "within" if r["overhead"] <= HARNESS_BAR else "OVER"
+    return [f"harness: {r['episodes']} episodes, bare loop {r['bare_s']:.1f} s, evaluate() "
+            f"{r['harness_s']:.1f} s: overhead {100 * r['overhead']:+.1f} % ({verdict} the "
+            f"{100 * HARNESS_BAR:.0f} % bar)"]
+
+
+def _workers_run(args: argparse.Namespace) -> list[str]:
+    from bench.benchmarks_sim import worker_scaling
+
+    r = worker_scaling(args.suite, args.task)
+    verdict = "meets" if r["speedup"] >= WORKERS_BAR else "BELOW"
+    return [f"workers: 1 worker {r[1]['episodes_per_hour']:.0f} ep/h, 2 workers "
+            f"{r[2]['episodes_per_hour']:.0f} ep/h ({r[1]['episodes']} episodes): "
+            f"{r['speedup']:.2f}x ({verdict} the {WORKERS_BAR}x bar)"]
+
+
+BENCHMARKS: list[Benchmark] = [
+    Benchmark(
+        "table",
+        "build time of the ablation table over synthetic episodes (bar: <= 5 s at 1M rows)",
+        _table_arguments,
+        _table_run,
+    ),
+    Benchmark("env", "make / reset / step / render times per task", _suite_arguments, _env_run),
+    Benchmark("render", f"render on demand vs every step (bar: >= {RENDER_BAR:.0f}x episodes/h)",
+              _suite_arguments, _render_run),
+    Benchmark("harness", f"evaluation vs a bare loop (bar: <= {100 * HARNESS_BAR:.0f} % slower)",
+              _suite_arguments, _harness_run),
+    Benchmark("workers", f"2 workers vs 1 (bar: >= {WORKERS_BAR}x episodes/h)",
+              _suite_arguments, _workers_run),
+]
+
+
+# -- command -------------------------------------------------------------------------------------
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "benchmark",
+        help="speed benchmarks (print their figures)",
+        description="Speed benchmarks; each prints its figures and the bar it is held to. "
+        "`benchmark all` runs every one with its default arguments.",
+    )
+    sub = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
+    for bench in BENCHMARKS:
+        p = sub.add_parser(bench.name, help=bench.help, description=bench.help)
+        bench.add_arguments(p)
+        p.set_defaults(func=lambda args, bench=bench: _print(bench.run(args)))
+    everything = sub.add_parser("all", help="every benchmark with its default arguments")
+    everything.set_defaults(func=run_all)
+
+
+def _print(lines: list[str]) -> int:
+    print("\n".join(lines), flush=True)
+    return 0
+
+
+def run_all(args: argparse.Namespace) -> int:
+    """Runs every registered benchmark with the defaults of its flags."""
+    for bench in BENCHMARKS:
+        parser = argparse.ArgumentParser(prog=f"benchmark {bench.name}")
+        bench.add_arguments(parser)
+        _print(bench.run(parser.parse_args([])))
+    return 0

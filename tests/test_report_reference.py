@@ -1,0 +1,92 @@
+"""The project's copy of the report's figures and the mapping of our row names onto them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from bench.errors import ConfigError, UserError
+from bench.reference import (
+    REFERENCE_PATH,
+    ROW_ORDER,
+    load_reference,
+    published_for,
+    published_row_name,
+)
+
+SHARED_COPY = Path("/work/shared/reference/arps_report.yaml")
+
+
+def test_every_published_row_loads_with_the_reports_numbers():
+    rows = load_reference()
+    assert set(rows) == set(ROW_ORDER)
+    assert rows["default"].total == 87.3 and rows["default"].in_domain_average == 99.2
+    assert rows["default"].categories["camera"] == 88.6
+    assert rows["teacher_dinov2"].categories == {
+        "camera": 27.9,
+        "robot": 43.5,
+        "language": 71.9,
+        "light": 88.2,
+        "background": 44.3,
+        "noise": 39.7,
+        "layout": 62.5,
+    }
+    assert rows["teacher_none"].total == 24.0
+    assert rows["no_video_loss"].in_domain_average is None  # Table 9 gives LIBERO-Plus only
+    assert rows["jepa_dense"].total == 76.8
+    assert rows["fast_wam"].source == "libero_plus.Fast-WAM"
+    assert (rows["fast_wam"].total, rows["fast_wam"].in_domain_average) == (48.1, 97.6)
+    assert rows["fast_wam"].categories["camera"] == 14.3
+
+
+@pytest.mark.skipif(not SHARED_COPY.is_file(), reason="shared reference not on this machine")
+def test_project_copy_equals_the_shared_reference():
+    assert yaml.safe_load(REFERENCE_PATH.read_text()) == yaml.safe_load(SHARED_COPY.read_text())
+
+
+@pytest.mark.parametrize(
+    "ours,published",
+    [
+        ("default", "default"),
+        ("teacher_jepa-mini", "default"),
+        ("teacher_vjepa2", "default"),
+        ("teacher_dino-mini", "teacher_dinov2"),
+        ("teacher_dinov2", "teacher_dinov2"),
+        ("teacher_geom-mini", "teacher_vggt"),
+        ("teacher_vggt", "teacher_vggt"),
+        ("teacher_none", "teacher_none"),
+        ("states_16", "states_16"),
+        ("states_32", "default"),
+        ("layer_15", "default"),
+        ("layer_30", "layer_30"),
+        ("jepa_dense", "jepa_dense"),
+        ("fast_wam", "fast_wam"),
+        ("oracle", None),
+        ("teacher_pixels", None),
+        ("states_8", None),
+    ],
+)
+def test_row_name_mapping(ours, published):
+    assert published_row_name(ours) == published
+    row = published_for(ours, load_reference())
+    assert (row is None) == (published is None)
+
+
+def test_bad_reference_file_names_file_and_field(tmp_path):
+    bad = tmp_path / "ref.yaml"
+    data = yaml.safe_load(REFERENCE_PATH.read_text())
+    data["ablations"]["states_16"]["libero_plus"]["camera"] = "eighty"
+    bad.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as err:
+        load_reference(bad)
+    assert err.value.field == "ablations.states_16.libero_plus.camera"
+    assert str(bad) in str(err.value) and "a number" in str(err.value)
+    del data["libero_plus"]
+    data["ablations"]["states_16"]["libero_plus"]["camera"] = 80.3
+    bad.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="libero_plus"):
+        load_reference(bad)
+    with pytest.raises(UserError, match="published figures not found"):
+        load_reference(tmp_path / "missing.yaml")
