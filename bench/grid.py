@@ -22,7 +22,8 @@ from bench.schema import Checker, join, read_yaml
 INTERFACES = ("arps", "jepa_dense", "fast_wam")
 OFFLINE_TEACHERS = ("jepa-mini", "dino-mini", "geom-mini")  # trained here from the demos
 PUBLISHED_TEACHERS = ("vjepa2", "dinov2", "vggt")  # need local weights
-TEACHERS = ("none", *OFFLINE_TEACHERS, *PUBLISHED_TEACHERS)
+BASELINE_TEACHERS = ("pixels",)  # parameter-free pooled pixels
+TEACHERS = ("none", *OFFLINE_TEACHERS, *PUBLISHED_TEACHERS, *BASELINE_TEACHERS)
 FUTURE_TARGETS = ("both", "near", "present")
 STATE_LOSSES = ("both", "abs", "delta")
 LAYER_NAMES = ("first", "mid", "last")
@@ -351,6 +352,8 @@ def _check_unique_names(c: Checker, grid: Grid) -> None:
     seen: dict[str, str] = {}
     for row in grid.rows():
         if row.name in seen:
-            c.fail(join(row.source, "name"),
-                   f"a unique row name ({row.name!r} is also used at {seen[row.name]})")  # fmt: skip
+            also = seen[row.name]
+            c.fail(
+                join(row.source, "name"), f"a unique row name ({row.name!r} is also used at {also})"
+            )
         seen[row.name] = row.source

@@ -20,6 +20,8 @@ VIEWS = ("third_person", "wrist")
 NUM_POSITIONS = GRID * GRID * len(VIEWS)  # 128
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+_WEIGHT_SUFFIXES = {".json", ".safetensors", ".bin", ".pt", ".pth"}  # what a fingerprint covers
+_HASH_CONTENT_BELOW = 64 * 2**20  # files up to this size are hashed by content
 
 
 class MissingWeightsError(FileNotFoundError):
@@ -120,7 +122,3 @@ def weights_fingerprint(directory: str | Path) -> str:
             stat = path.stat()
             digest.update(f"{stat.st_size}:{stat.st_mtime_ns}".encode())
     return digest.hexdigest()[:16]
-
-
-_WEIGHT_SUFFIXES = {".json", ".safetensors", ".bin", ".pt", ".pth"}
-_HASH_CONTENT_BELOW = 64 * 2**20

@@ -42,7 +42,9 @@ class PretrainedSpec:
 
 
 DINOV2 = PretrainedSpec("dinov2", "DINOv2", "facebook/dinov2-large", "ARPS_DINOV2_WEIGHTS")
-VJEPA2 = PretrainedSpec("vjepa2", "V-JEPA2", "facebook/vjepa2-vitl-fpc64-256", "ARPS_VJEPA2_WEIGHTS")
+VJEPA2 = PretrainedSpec(
+    "vjepa2", "V-JEPA2", "facebook/vjepa2-vitl-fpc64-256", "ARPS_VJEPA2_WEIGHTS"
+)
 
 
 def import_transformers():
@@ -86,7 +88,8 @@ def resolve_weights(spec: PretrainedSpec, weights: str | Path | None = None) -> 
     try:
         snapshot = Path(snapshot_download(source, local_files_only=True))
     except (LocalEntryNotFoundError, HFValidationError, OSError) as err:
-        where = "no such directory" if os.sep in source else "not in the Hugging Face cache"
+        is_path = source.startswith(("/", ".", "~")) or source.count("/") > 1
+        where = "no such directory" if is_path else "not in the Hugging Face cache"
         raise MissingWeightsError(missing_message(spec, f"{source}: {where}")) from err
     if not (snapshot / "config.json").is_file():
         raise MissingWeightsError(missing_message(spec, f"{snapshot} has no config.json"))
@@ -100,7 +103,7 @@ def load_pretrained(model_class: str, spec: PretrainedSpec, path: Path) -> torch
         model = cls.from_pretrained(str(path), local_files_only=True)
     except OSError as err:
         raise MissingWeightsError(missing_message(spec, f"{path}: {err}")) from err
-    return model.eval()
+    return model.float().eval()  # checkpoints may be stored in bf16; fields are computed in fp32
 
 
 class Dinov2Adapter(TeacherAdapter):
@@ -112,7 +115,9 @@ class Dinov2Adapter(TeacherAdapter):
         """image_size: square input side; 224 gives a 16 x 16 patch grid for patch size 14."""
         patch = model.config.patch_size
         if image_size % patch or image_size // patch < GRID:
-            raise ValueError(f"image_size {image_size} must be a multiple of {patch} >= {8 * patch}")
+            raise ValueError(
+                f"image_size {image_size} must be a multiple of {patch} >= {8 * patch}"
+            )
         self.model, self.name, self.image_size = model.eval(), name, image_size
         self.dim, self.grid = model.config.hidden_size, image_size // patch
 

@@ -85,18 +85,22 @@ class Block(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, n, d = x.shape
         q, k, v = self.qkv(self.norm1(x)).view(b, n, 3, self.heads, d // self.heads).unbind(2)
-        att = F.scaled_dot_product_attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2))
+        att = F.scaled_dot_product_attention(
+            q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
+        )
         x = x + self.proj(att.transpose(1, 2).reshape(b, n, d))
         return x + self.mlp(self.norm2(x))
 
 
 class MiniEncoder(nn.Module):
-    """ViT over [B, F, 3, S, S] -> (CLS [B, D], tokens [B, N, D]), tokens ordered (time, row, col)."""
+    """ViT over [B, F, 3, S, S] -> (CLS [B, D], tokens [B, N, D] in (time, row, col) order)."""
 
     def __init__(self, cfg: MiniConfig):
         super().__init__()
         if cfg.grid != 8 or cfg.frames % cfg.tubelet:
-            raise ValueError(f"image_size / patch must be 8 and frames a multiple of tubelet: {cfg}")
+            raise ValueError(
+                f"image_size / patch must be 8 and frames a multiple of tubelet: {cfg}"
+            )
         self.cfg = cfg
         kernel = (cfg.tubelet, cfg.patch, cfg.patch)
         self.patch_embed = nn.Conv3d(3, cfg.dim, kernel_size=kernel, stride=kernel)
@@ -172,9 +176,11 @@ class DepthHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.net = nn.Sequential(
-            nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.dim), nn.GELU(),
+            nn.LayerNorm(cfg.dim),
+            nn.Linear(cfg.dim, cfg.dim),
+            nn.GELU(),
             nn.Linear(cfg.dim, cfg.depth_cells**2),
-        )  # fmt: skip
+        )
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         """tokens [B, 64, D] -> log-depth [B, 8c, 8c] with c = depth_cells."""

@@ -61,8 +61,10 @@ class VGGTAdapter(TeacherAdapter):
         return pool_tokens(last.reshape(batch, num_frames, self.grid, self.grid, self.dim))
 
 
-def resolve_weights(weights: str | Path | None = None) -> Path | str:
-    """A local weights directory, or the repo id when the checkpoint is in the HF cache."""
+def resolve_weights(weights: str | Path | None = None) -> Path:
+    """The local directory holding the checkpoint (given, $ARPS_VGGT_WEIGHTS, or the cached
+    snapshot of the default repo); the package is checked first, as nothing runs without it."""
+    import_vggt()
     source = str(weights or os.environ.get(ENV_VAR) or REPO_ID)
     path = Path(source).expanduser()
     if path.is_dir():

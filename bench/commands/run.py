@@ -1,0 +1,53 @@
+"""`perturbation-suite run GRID`: train and evaluate every row of an ablation grid."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="run an ablation grid (collect, teachers, train, evaluate), skipping finished jobs",
+        description="Expands an ablation grid into jobs (collect demos, train offline teachers, "
+        "build caches, train, evaluate), each keyed by a hash of its inputs, and runs those whose "
+        "output does not exist yet. Interrupt it at any point and rerun to continue.",
+    )
+    p.add_argument("grid", type=Path, help="ablation grid file, e.g. suites/ablations/arps.yaml")
+    p.add_argument("--profile", help="scale profile: quick, mini or paper (default: the grid's)")
+    p.add_argument("--suite", type=Path, help="suite file (default: the grid's `suite`)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local process pool (default) or Ray")  # fmt: skip
+    p.add_argument("--jobs", "-j", type=int, default=2,
+                   help="jobs at once on the local executor (default 2); each train job gets "
+                   "cores/jobs threads")  # fmt: skip
+    p.add_argument("--ray-address", help="Ray cluster address (default: start a local instance)")
+    p.add_argument("--ray-cpus", type=int, default=2, help="CPUs of a local Ray instance")
+    p.add_argument(
+        "--dry-run", action="store_true",
+        help="print the plan (what will run, what is cached and why); run nothing",
+    )  # fmt: skip
+    p.add_argument("--results", type=Path, default=Path("results"),
+                   help="results directory (default results/)")  # fmt: skip
+    p.add_argument(
+        "--work", type=Path, default=Path("runs"),
+        help="artefact directory: demos, checkpoints, ledgers, logs (default runs/)",
+    )  # fmt: skip
+    p.add_argument(
+        "--only", default="",
+        help="comma-separated row or axis names to run (default: every row)",
+    )  # fmt: skip
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from bench.orchestrate import RunArgs, run
+
+    only = tuple(name.strip() for name in args.only.split(",") if name.strip())
+    summary = run(RunArgs(
+        grid=args.grid, profile=args.profile, suite=args.suite, executor=args.executor,
+        jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
+        dry_run=args.dry_run, results=args.results, work=args.work, only=only,
+    ))  # fmt: skip
+    return summary.exit_code

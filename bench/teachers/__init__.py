@@ -1,0 +1,22 @@
+"""Teachers for the ARPS state targets: the field cache, the mini teachers' training, the registry.
+
+The network code (adapters, mini encoders) lives in `models.teachers`; this package reads the
+dataset, trains the offline teachers and caches their fields for training and diagnostics.
+"""
+
+from bench.teachers.cache import TeacherCache, build_cache, cache_dir
+from bench.teachers.registry import MINI, PRETRAINED, TEACHERS, load_teacher
+from bench.teachers.train import PROFILES, TrainArgs, train_teacher
+
+__all__ = [
+    "MINI",
+    "PRETRAINED",
+    "PROFILES",
+    "TEACHERS",
+    "TeacherCache",
+    "TrainArgs",
+    "build_cache",
+    "cache_dir",
+    "load_teacher",
+    "train_teacher",
+]

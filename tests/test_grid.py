@@ -1,0 +1,200 @@
+"""Ablation grid schema: the shipped grid, its expansion into rows and every validation error."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from bench.errors import ConfigError
+from bench.grid import load_grid
+
+REPO = Path(__file__).resolve().parents[1]
+ARPS_GRID = REPO / "suites" / "ablations" / "arps.yaml"
+REPORT_ROWS = ["default", "teacher_none", "teacher_dino-mini", "teacher_geom-mini", "states_16",
+               "states_64", "states_128", "layer_1", "layer_last", "present_only",
+               "near_future_only", "delta_only", "absolute_only", "detach_video", "no_video_loss",
+               "jepa_dense", "fast_wam", "oracle"]  # fmt: skip
+
+BASE = """
+suite: suites/quick.yaml
+demos: {episodes_per_task: {quick: 2}}
+defaults: {interface: arps, teacher: jepa-mini, num_state_tokens: 32}
+"""
+
+
+def grid_file(tmp_path: Path, body: str, base: str = BASE) -> Path:
+    path = tmp_path / "grid.yaml"
+    path.write_text(textwrap.dedent(base) + textwrap.dedent(body))
+    return path
+
+
+def test_shipped_grid_has_the_report_rows_one_change_each() -> None:
+    grid = load_grid(ARPS_GRID)
+    rows = {r.name: r for r in grid.rows()}
+    assert list(rows) == REPORT_ROWS
+    assert grid.defaults["teacher"] == "jepa-mini" and grid.profile == "quick"
+    assert rows["default"].overrides == {} and rows["default"].axis == "default"
+    assert rows["states_16"].config == {**grid.defaults, "num_state_tokens": 16}
+    assert rows["layer_last"].report_row == "layer_30"
+    assert rows["teacher_dino-mini"].report_row == "teacher_dinov2"
+    assert (
+        rows["fast_wam"].axis == "baseline" and rows["fast_wam"].config["interface"] == "fast_wam"
+    )
+    assert rows["oracle"].axis == "reference" and rows["oracle"].policy == "expert"
+    assert not rows["oracle"].trained and rows["oracle"].config == {}
+    for name, row in rows.items():  # each axis variant changes exactly one switch
+        if row.axis not in ("default", "baseline", "reference"):
+            assert len(row.overrides) == 1, name
+    assert grid.seeds_for("quick") == (0,) and grid.seeds_for("paper") == (0, 1, 2)
+    assert grid.episodes_per_task("quick") >= 1
+
+
+def test_parsing_imports_neither_torch_nor_the_simulator() -> None:
+    code = (
+        "import sys; from bench.grid import load_grid; "
+        f"g = load_grid({str(ARPS_GRID)!r}); g.rows(); "
+        "bad = [m for m in ('torch', 'mani_skill', 'sapien') if m in sys.modules]; "
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+def test_products_combine_axes(tmp_path: Path) -> None:
+    path = grid_file(tmp_path, """
+        axes:
+          teacher: [{name: t_none, teacher: none}, {name: t_dino, teacher: dino-mini}]
+          capacity: [{name: m16, num_state_tokens: 16}]
+        products: [[teacher, capacity]]
+    """)  # fmt: skip
+    rows = {r.name: r for r in load_grid(path).rows()}
+    assert rows["t_dino+m16"].config["teacher"] == "dino-mini"
+    assert rows["t_dino+m16"].config["num_state_tokens"] == 16
+    assert rows["t_none+m16"].axis == "teacher+capacity"
+    assert len(rows) == 1 + 3 + 2
+
+
+@pytest.mark.parametrize(
+    ("body", "field", "expected"),
+    [
+        (
+            "axes:\n  state_capacity:\n    - {name: states_16, num_state_tokens: 16}\n"
+            "    - {name: states_64, num_state_tokens: many}\n",
+            "axes.state_capacity[1].num_state_tokens",
+            "an integer",
+        ),
+        (
+            "axes:\n  teacher:\n    - {name: t, teachr: none}\n",
+            "axes.teacher[0].teachr",
+            "a known key",
+        ),
+        (
+            "axes:\n  teacher:\n    - {name: t, teacher: clip}\n",
+            "axes.teacher[0].teacher",
+            "one of none",
+        ),
+        (
+            "axes:\n  layer:\n    - {name: l, extract_layer: middle}\n",
+            "axes.layer[0].extract_layer",
+            "first, mid, last",
+        ),
+        (
+            "axes:\n  layer:\n    - {name: l, extract_layer: 0}\n",
+            "axes.layer[0].extract_layer",
+            "a layer number",
+        ),
+        (
+            "axes:\n  g:\n    - {name: d, detach_predictor_input: 1}\n",
+            "axes.g[0].detach_predictor_input",
+            "true or false",
+        ),
+        (
+            "axes:\n  o:\n    - {name: n, video_loss_weight: -1}\n",
+            "axes.o[0].video_loss_weight",
+            "a number in [0.0",
+        ),
+        ("axes:\n  t:\n    - {teacher: none}\n", "axes.t[0].name", "a row name"),
+        ("axes:\n  t:\n    - {name: has space, teacher: none}\n", "axes.t[0].name", "no spaces"),
+        ("axes:\n  t:\n    - {name: t}\n", "axes.t[0]", "at least one switch"),
+        ("axes:\n  t:\n    - {name: default, teacher: none}\n", "axes.t[0].name", "unique row"),
+        (
+            "axes:\n  t: [{name: a, teacher: none}, {name: a, teacher: dino-mini}]\n",
+            "axes.t[1].name",
+            "unique row name ('a' is also used at axes.t[0])",
+        ),
+        (
+            "axes: {}\nbaselines:\n  - {name: o, policy: expert, teacher: none}\n",
+            "baselines[0].teacher",
+            "no training switches",
+        ),
+        (
+            "axes: {}\nbaselines:\n  - {name: o, policy: scripted}\n",
+            "baselines[0].policy",
+            "one of expert, random",
+        ),
+        (
+            "axes:\n  a: [{name: x, teacher: none}]\nproducts: [[a]]\n",
+            "products[0]",
+            "a list of at least 2",
+        ),
+        (
+            "axes:\n  a: [{name: x, teacher: none}]\nproducts: [[a, b]]\n",
+            "products[0][1]",
+            "one of the axes",
+        ),
+        (
+            "axes:\n  a: [{name: x, teacher: none}]\n  b: [{name: y, teacher: dino-mini}]\n"
+            "products: [[a, b]]\n",
+            "products[0]",
+            "both set teacher",
+        ),
+        ("axes: {}\nseeds: [0, 0]\n", "seeds", "distinct seeds"),
+        ("axes: {}\nseeds: {quick: [-1]}\n", "seeds.quick[0]", "an integer in [0"),
+        ("axes: {}\neval: {categories: [camera, weather]}\n", "eval.categories[1]", "one of"),
+        ("axes: {}\neval: {worker: 2}\n", "eval.worker", "no unknown key"),
+        ("axes: {}\ntypo: 1\n", "typo", "no unknown key"),
+    ],
+)
+def test_invalid_grids_name_file_and_field(
+    tmp_path: Path, body: str, field: str, expected: str
+) -> None:
+    path = grid_file(tmp_path, body)
+    with pytest.raises(ConfigError) as err:
+        load_grid(path)
+    assert err.value.file == str(path)
+    assert err.value.field == field
+    assert expected in err.value.expected
+
+
+def test_invalid_defaults_and_demos(tmp_path: Path) -> None:
+    base = "suite: s.yaml\naxes: {}\n"
+    cases = [
+        ("demos: {episodes_per_task: {quick: 2}}\ndefaults: {seed: 3}\n", "defaults.seed"),
+        ("demos: {episodes_per_task: {quick: 2}}\ndefaults: {num_state_tokens: 0}\n",
+         "defaults.num_state_tokens"),
+        ("demos: {episodes_per_task: {quick: 0}}\ndefaults: {}\n", "demos.episodes_per_task.quick"),
+        ("demos: {episodes: 3}\ndefaults: {}\n", "demos.episodes"),
+        ("defaults: {}\n", "demos"),
+    ]  # fmt: skip
+    for body, field in cases:
+        with pytest.raises(ConfigError) as err:
+            load_grid(grid_file(tmp_path, body, base=base))
+        assert err.value.field == field, body
+
+
+def test_profile_without_demo_count_or_seeds_is_a_clear_error(tmp_path: Path) -> None:
+    grid = load_grid(grid_file(tmp_path, "axes: {}\nseeds: {quick: [0]}\n"))
+    with pytest.raises(ConfigError, match="demos.episodes_per_task: expected an entry for"):
+        grid.episodes_per_task("paper")
+    with pytest.raises(ConfigError, match="seeds: expected an entry for profile 'paper'"):
+        grid.seeds_for("paper")
+
+
+def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    path = tmp_path / "grid.yaml"
+    path.write_text("axes: [unclosed\n")
+    with pytest.raises(ConfigError, match="line"):
+        load_grid(path)

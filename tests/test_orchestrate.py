@@ -1,0 +1,405 @@
+"""The orchestrator: job graph and keys, caching and its explanations, failure isolation, the
+progress view, and kill -9 in the middle of a grid run."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from test_orchestration_fakes import GRID, FakeBackend, read_log, write_grid
+
+from bench.cli import main as cli_main
+from bench.errors import ConfigError, UserError
+from bench.executors import Bar, _parse_event
+from bench.grid import load_grid
+from bench.jobs import JobGraph, Layout, PlanSettings, build_graph
+from bench.orchestrate import JobView, RunArgs, format_bar, run
+from bench.store import Store
+
+TESTS = Path(__file__).resolve().parent
+REPO = TESTS.parent
+
+
+def backend(tmp_path: Path, **kw) -> FakeBackend:
+    return FakeBackend(log=str(tmp_path / "exec.log"), **kw)
+
+
+def args(tmp_path: Path, grid: Path, **kw) -> RunArgs:
+    return RunArgs(grid=grid, results=tmp_path / "results", work=tmp_path / "runs", **kw)
+
+
+def graph_of(tmp_path: Path, grid_text: str = GRID, **kw) -> JobGraph:
+    grid = load_grid(write_grid(tmp_path, grid_text))
+    settings = PlanSettings(grid, "quick", Path(grid.suite), Layout(tmp_path / "w", tmp_path / "r"))
+    return build_graph(settings, backend(tmp_path, **kw))
+
+
+def by_slot(graph: JobGraph) -> dict[str, str]:
+    return {job.slot: key for key, job in graph.jobs.items()}
+
+
+def starts(log: list[tuple[str, str]]) -> list[str]:
+    return [name for event, name in log if event == "start"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The graph.
+
+
+def test_graph_chains_collect_teacher_cache_train_eval(tmp_path: Path) -> None:
+    graph = graph_of(tmp_path)
+    jobs = {job.slot: job for job in graph.jobs.values()}
+    assert sorted(jobs) == sorted([
+        "collect", "teacher/jepa-mini", "cache/jepa-mini", "train/default/s0", "eval/default/s0",
+        "train/teacher_none/s0", "eval/teacher_none/s0", "train/states_16/s0", "eval/states_16/s0",
+        "train/states_64/s0", "eval/states_64/s0", "eval/oracle",
+    ])  # fmt: skip
+    key = by_slot(graph)
+    assert jobs["teacher/jepa-mini"].deps == (key["collect"],)
+    assert jobs["cache/jepa-mini"].deps == (key["teacher/jepa-mini"],)
+    assert jobs["train/default/s0"].deps == (key["collect"], key["cache/jepa-mini"])
+    assert jobs["train/teacher_none/s0"].deps == (key["collect"],)  # no teacher, no cache
+    assert jobs["eval/default/s0"].deps == (key["train/default/s0"],)
+    assert jobs["eval/oracle"].deps == () and jobs["eval/oracle"].params["policy"] == "expert"
+    config = jobs["eval/states_16/s0"].params["config"]
+    assert config["axis"] == "state_capacity" and config["row"] == "states_16"
+    assert config["job"] == key["eval/states_16/s0"] and config["seed"] == 0
+    order = list(graph.jobs)  # dependencies come first
+    assert all(order.index(d) < order.index(k) for k, j in graph.jobs.items() for d in j.deps)
+    assert [(row.name, seed) for row, seed, _ in graph.evals][-1] == ("oracle", None)
+
+
+def test_changing_one_axis_value_changes_only_the_jobs_that_depend_on_it(tmp_path: Path) -> None:
+    before = by_slot(graph_of(tmp_path))
+    edited = GRID.replace("{{name: states_16, num_state_tokens: 16}}",
+                          "{{name: states_16, num_state_tokens: 24}}")  # fmt: skip
+    after = by_slot(graph_of(tmp_path, edited))
+    changed = {slot for slot in before if before[slot] != after[slot]}
+    assert changed == {"train/states_16/s0", "eval/states_16/s0"}
+
+
+def test_keys_follow_code_versions_and_demo_counts(tmp_path: Path) -> None:
+    base = by_slot(graph_of(tmp_path))
+    eval_code = by_slot(graph_of(tmp_path, code={"eval": "v2"}))
+    assert {s for s in base if base[s] != eval_code[s]} == {s for s in base if s.startswith("eval")}
+    train_code = by_slot(graph_of(tmp_path, code={"train": "v2"}))
+    assert {s for s in base if base[s] != train_code[s]} == {
+        s for s in base if s.startswith(("train", "eval")) and s != "eval/oracle"
+    }
+    more_demos = by_slot(graph_of(tmp_path, GRID.replace("quick: 3", "quick: 4")))
+    assert {s for s in base if base[s] == more_demos[s]} == {"eval/oracle"}
+
+
+def test_only_selects_rows_and_what_they_need(tmp_path: Path) -> None:
+    grid = load_grid(write_grid(tmp_path))
+    layout = Layout(tmp_path / "w", tmp_path / "r")
+    settings = PlanSettings(grid, "quick", Path(grid.suite), layout, only=("teacher_none",))
+    slots = {j.slot for j in build_graph(settings, backend(tmp_path)).jobs.values()}
+    assert slots == {"collect", "train/teacher_none/s0", "eval/teacher_none/s0"}
+    settings.only = ("reference",)
+    assert {j.slot for j in build_graph(settings, backend(tmp_path)).jobs.values()} == {
+        "eval/oracle"
+    }
+    settings.only = ("nope",)
+    with pytest.raises(UserError, match="no such row or axis"):
+        build_graph(settings, backend(tmp_path))
+
+
+def test_an_invalid_resolved_config_names_the_grid_row(tmp_path: Path) -> None:
+    text = GRID.replace("{{name: teacher_none, teacher: none}}",
+                        "{{name: teacher_none, teacher: none, extract_layer: last}}")  # fmt: skip
+    b = backend(tmp_path)
+    b.resolve_train = lambda profile, config: (_ for _ in ()).throw(  # type: ignore[method-assign]
+        ConfigError("--set", "extract_layer", "layer 9 is beyond the depth")
+    )
+    grid = load_grid(write_grid(tmp_path, text))
+    settings = PlanSettings(grid, "quick", Path(grid.suite), Layout(tmp_path / "w", tmp_path / "r"))
+    with pytest.raises(ConfigError) as err:
+        build_graph(settings, b)
+    assert err.value.file == str(grid.path) and err.value.field == "defaults"
+    assert "extract_layer: layer 9" in err.value.expected
+
+
+# ---------------------------------------------------------------------------------------------
+# Running, caching and explaining.
+
+
+def test_run_then_rerun_is_cached_and_a_change_reruns_only_its_jobs(tmp_path: Path) -> None:
+    grid = write_grid(tmp_path)
+    b = backend(tmp_path)
+    out = io.StringIO()
+    first = run(args(tmp_path, grid), backend=b, out=out)
+    assert first.exit_code == 0 and set(first.states.values()) == {"done"}
+    assert len(starts(read_log(tmp_path / "exec.log"))) == 12
+    assert "next: perturbation-suite table --results" in out.getvalue()
+    store = Store(tmp_path / "results", create=False)
+    runs = store.runs_df()
+    assert sorted(runs["name"]) == ["default", "oracle", "states_16", "states_64", "teacher_none"]
+    assert set(runs["status"]) == {"done"}
+    assert json.loads(runs["config_json"].iloc[0])["axis"]
+    manifest = json.loads((tmp_path / "results" / "grid.json").read_text())
+    assert {r["name"]: r["state"] for r in manifest["rows"]}["oracle"] == "done"
+    assert set(manifest["rows"][0]["run_id"] for _ in [0]) <= set(runs["run_id"])
+
+    second = run(args(tmp_path, grid), backend=b, out=io.StringIO())
+    assert set(second.states.values()) == {"cached"} and second.executed == []
+    assert len(starts(read_log(tmp_path / "exec.log"))) == 12  # nothing ran again
+
+    grid.write_text(grid.read_text().replace("num_state_tokens: 16", "num_state_tokens: 24"))
+    plan = io.StringIO()
+    dry = run(args(tmp_path, grid, dry_run=True), backend=b, out=plan)
+    text = plan.getvalue()
+    assert sorted(dry.states.values()).count("run") == 2
+    line = next(li for li in text.splitlines() if "train states_16 s0" in li)
+    assert "will run" in line and "inputs changed: config.num_state_tokens: 16 -> 24" in line
+    assert "cached" in next(li for li in text.splitlines() if "train states_64 s0" in li)
+    assert "output exists:" in text
+    assert len(starts(read_log(tmp_path / "exec.log"))) == 12  # a dry run runs nothing
+
+    third = run(args(tmp_path, grid), backend=b, out=io.StringIO())
+    assert sorted(third.graph.jobs[k].slot for k in third.executed) == [
+        "eval/states_16/s0", "train/states_16/s0"
+    ]  # fmt: skip
+
+
+def test_unneeded_upstream_jobs_are_not_rerun(tmp_path: Path) -> None:
+    """Demos deleted after training: the cached checkpoints need no new collection."""
+    grid = write_grid(tmp_path)
+    b = backend(tmp_path)
+    run(args(tmp_path, grid, only=("teacher_none",)), backend=b, out=io.StringIO())
+    for data_dir in (tmp_path / "runs" / "data").iterdir():
+        (data_dir / "meta.json").unlink()
+    summary = run(args(tmp_path, grid, only=("teacher_none",)), backend=b, out=io.StringIO())
+    collect = next(k for k, j in summary.graph.jobs.items() if j.kind == "collect")
+    assert summary.states[collect] == "unneeded" and summary.executed == []
+
+
+def test_partial_outputs_are_resumed(tmp_path: Path) -> None:
+    grid = write_grid(tmp_path)
+    b = backend(tmp_path, fail=("eval/default/s0",))
+    run(args(tmp_path, grid, only=("default",)), backend=b, out=io.StringIO())
+    train_dir = next((tmp_path / "runs" / "train").iterdir())
+    (train_dir / "DONE").unlink()
+    (train_dir / "step").write_text("2")  # as if killed after step 2
+    plan = io.StringIO()
+    run(args(tmp_path, grid, only=("default",), dry_run=True), backend=b, out=plan)
+    line = next(li for li in plan.getvalue().splitlines() if "train default s0" in li)
+    assert "will resume" in line and "partial output: unfinished checkpoint" in line
+
+
+def test_a_failed_job_skips_its_dependents_and_nothing_else(tmp_path: Path) -> None:
+    grid = write_grid(tmp_path)
+    b = backend(tmp_path, fail=("train/states_16/s0",), crash=("train/states_64/s0",))
+    out = io.StringIO()
+    rows = ("state_capacity", "teacher_none")
+    summary = run(args(tmp_path, grid, only=rows), backend=b, out=out)
+    states = {summary.graph.jobs[k].slot: s for k, s in summary.states.items()}
+    assert states.pop("train/states_16/s0") == "failed"
+    assert states.pop("train/states_64/s0") == "failed"
+    assert states.pop("eval/states_16/s0") == "skipped"
+    assert states.pop("eval/states_64/s0") == "skipped"
+    assert set(states.values()) == {"done"}
+    assert summary.exit_code == 1
+    text = out.getvalue()
+    assert "RuntimeError: injected failure in train/states_16/s0" in text
+    assert "worker died (exit code 3)" in text
+    assert "dependency failed: train states_16 s0" in text
+    log = next((tmp_path / "runs" / "logs").glob("train_states_16_s0-*.log")).read_text()
+    assert "Traceback" in log and "injected failure" in log
+
+    b.fail, b.crash = (), ()
+    again = run(args(tmp_path, grid, only=rows), backend=b, out=io.StringIO())
+    assert again.exit_code == 0
+    assert sorted(again.graph.jobs[k].slot for k in again.executed) == [
+        "eval/states_16/s0", "eval/states_64/s0", "train/states_16/s0", "train/states_64/s0"
+    ]  # fmt: skip
+
+
+def test_manifest_keeps_the_rows_of_earlier_partial_runs(tmp_path: Path) -> None:
+    grid = write_grid(tmp_path)
+    b = backend(tmp_path)
+    run(args(tmp_path, grid, only=("teacher_none",)), backend=b, out=io.StringIO())
+    run(args(tmp_path, grid, only=("oracle",)), backend=b, out=io.StringIO())
+    manifest = json.loads((tmp_path / "results" / "grid.json").read_text())
+    rows = {(r["name"], r["seed"]): r for r in manifest["rows"]}
+    assert list(rows) == [("teacher_none", 0), ("oracle", None)]  # in the grid's order
+    runs = set(Store(tmp_path / "results", create=False).runs_df()["run_id"])
+    assert {r["run_id"] for r in rows.values()} == runs
+    assert rows[("oracle", None)]["policy"] == "expert"
+
+
+def test_a_second_run_on_the_same_work_dir_is_refused(tmp_path: Path) -> None:
+    import fcntl
+
+    (tmp_path / "runs").mkdir()
+    with open(tmp_path / "runs" / ".run.lock", "a+") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        with pytest.raises(UserError, match="in use by a running"):
+            run(args(tmp_path, write_grid(tmp_path)), backend=backend(tmp_path), out=io.StringIO())
+
+
+def test_cli_dry_run_with_the_harness_backend(tmp_path: Path, capsys) -> None:
+    grid = str(REPO / "suites/ablations/arps.yaml")
+    dirs = ["--results", str(tmp_path / "r"), "--work", str(tmp_path / "w")]
+    code = cli_main(["run", grid, "--dry-run", "--only", "oracle", *dirs])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "1 jobs: 1 to run" in out and "will run" in out and "eval oracle" in out
+    assert not (tmp_path / "w").exists()  # a dry run writes nothing
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(GRID.format(suite="x").replace("num_state_tokens: 64", "num_state_tokens: -4"))
+    assert cli_main(["run", str(bad), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "axes.state_capacity[1].num_state_tokens" in err and str(bad) in err
+
+
+# ---------------------------------------------------------------------------------------------
+# The view.
+
+
+def test_progress_view_plain_lines_and_live_render(tmp_path: Path) -> None:
+    graph = graph_of(tmp_path)
+    key = next(iter(graph.jobs))
+    stream = io.StringIO()  # not a terminal: plain lines
+    view = JobView(graph, stream)
+    states = dict.fromkeys(graph.jobs, "queued")
+    view.start(states)
+    states[key] = "running"
+    view.changed(key, "running", "log: x")
+    view.progress(key, [Bar("demos", 3, 6, "episodes", time.time() - 65.0)])
+    view.close()
+    assert stream.getvalue().strip().endswith("running  collect 3 demos/task  log: x")
+    assert "\x1b[" not in stream.getvalue()
+
+    live = JobView(graph, io.StringIO(), live=True)
+    live.start(states)
+    live.progress(key, [Bar("demos", 3, 6, "episodes", time.time() - 65.0)])
+    lines = live.render(width=90, height=8)
+    assert lines[0].startswith("jobs 12: 1 running, 11 queued, 0 done")
+    assert "collect 3 demos/task" in lines[1] and "3/6 episodes 1m05s" in lines[1]
+    assert lines[-1] == "  ... 6 more" and len(lines) == 8
+    assert all(len(li) <= 90 for li in lines)
+    assert format_bar(Bar("", 5, None, "it", time.time() - 3.2), 10) == "5 it 3s"
+    assert format_bar(Bar("x", 5, 10, "it", time.time() - 3.2), 4) == "x: [##..] 5/10 it 3s"
+
+
+def test_job_progress_bars_reach_the_view(tmp_path: Path) -> None:
+    grid = write_grid(tmp_path)
+    seen: list[tuple[str, str]] = []
+    original = JobView.progress
+
+    def record(self, key, bars):  # type: ignore[no-untyped-def]
+        seen.extend((self.graph.jobs[key].kind, b.unit) for b in bars)
+        original(self, key, bars)
+
+    JobView.progress = record  # type: ignore[method-assign]
+    try:
+        b = backend(tmp_path, step_s=0.3, train_steps=4, episodes=2)
+        run(args(tmp_path, grid, only=("teacher_none",)), backend=b, out=io.StringIO())
+    finally:
+        JobView.progress = original  # type: ignore[method-assign]
+    assert ("train", "steps") in seen and ("eval", "episodes") in seen
+
+
+def test_garbled_worker_messages_fail_the_job_not_the_run() -> None:
+    assert _parse_event(b'["done", "k", {"run_id": "r"}]', "k") == ("done", "k", {"run_id": "r"})
+    assert _parse_event(b'["progress", "k", [{"n": 1}]]', "k") == ("progress", "k", [])
+    kind, key, why = _parse_event(b'["done", "k", {"run', "k")
+    assert (kind, key) == ("failed", "k") and "unreadable message" in why
+
+
+# ---------------------------------------------------------------------------------------------
+# Interruptions: Ctrl-C and kill -9.
+
+RUNNER = """
+import sys
+from pathlib import Path
+from test_orchestration_fakes import FakeBackend
+from bench.orchestrate import RunArgs, run
+tmp = Path(sys.argv[1])
+backend = FakeBackend(log=str(tmp / "exec.log"), step_s=0.12, train_steps=6, episodes=4)
+try:
+    summary = run(RunArgs(grid=tmp / "grid.yaml", results=tmp / "results", work=tmp / "runs"),
+                  backend=backend)
+except KeyboardInterrupt:
+    sys.exit(130)
+sys.exit(summary.exit_code)
+"""
+
+
+def _start_runner(tmp_path: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(REPO)])}
+    return subprocess.Popen([sys.executable, "-c", RUNNER, str(tmp_path)], env=env, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+
+
+def _wait_for_an_evaluation(proc: subprocess.Popen, log_path: Path) -> None:
+    """Returns once some jobs (a training among them) have finished and an evaluation is
+    recording episodes."""
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        log = read_log(log_path)
+        finished = [n for e, n in log if e == "finish"]
+        if any(n.startswith("train") for n in finished) and log[-1][0] == "episode":
+            return
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        time.sleep(0.05)
+    pytest.fail("the grid run never reached an evaluation")
+
+
+def _assert_log_is_still(log_path: Path) -> None:
+    size = log_path.stat().st_size
+    time.sleep(1.0)
+    assert log_path.stat().st_size == size, "a worker outlived its orchestrator"
+
+
+def test_ctrl_c_stops_every_job_and_says_how_to_continue(tmp_path: Path) -> None:
+    write_grid(tmp_path)
+    proc = _start_runner(tmp_path)
+    _wait_for_an_evaluation(proc, tmp_path / "exec.log")
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 130
+    assert "run the same command again to continue" in out.decode()
+    _assert_log_is_still(tmp_path / "exec.log")
+
+
+def test_kill_9_then_rerun_redoes_no_finished_job_and_loses_no_episode(tmp_path: Path) -> None:
+    write_grid(tmp_path)
+    log_path = tmp_path / "exec.log"
+    proc = _start_runner(tmp_path)
+    _wait_for_an_evaluation(proc, log_path)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    time.sleep(1.5)  # the workers notice their orchestrator is gone and stop themselves
+    _assert_log_is_still(log_path)
+
+    before = read_log(log_path)
+    finished_before = {n for e, n in before if e == "finish"}
+    episodes_before = [n for e, n in before if e == "episode"]
+    assert finished_before and episodes_before
+    interrupted = set(starts(before)) - finished_before
+    assert any(slot.startswith("eval") for slot in interrupted)  # killed mid-evaluation
+
+    rerun = _start_runner(tmp_path)
+    _, err = rerun.communicate(timeout=300)
+    assert rerun.returncode == 0, err.decode()
+    after = read_log(log_path)[len(before) :]
+    assert not finished_before & set(starts(after)), "a finished job ran again"
+    # Every episode was recorded exactly once across both runs (none redone, none lost).
+    recorded = Counter(n for e, n in read_log(log_path) if e == "episode")
+    assert max(recorded.values()) == 1
+    store = Store(tmp_path / "results", create=False)
+    episodes = store.episodes_df()
+    assert len(episodes) == 5 * 4 * 2  # 5 evaluated rows x 4 variants x 2 arms
+    assert not episodes.duplicated(["run_id", "variant_id", "arm"]).any()
+    assert set(store.runs_df()["status"]) == {"done"}
+    assert len(recorded) >= len(episodes) - 1  # at most the one in flight went unlogged

@@ -1,0 +1,41 @@
+"""The Ray executor: a small grid of cheap jobs on a local Ray instance."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+from test_orchestration_fakes import FakeBackend, read_log, write_grid
+
+from bench.orchestrate import RunArgs, run
+from bench.store import Store
+
+pytestmark = pytest.mark.ray
+
+
+def test_grid_runs_as_ray_tasks_and_is_cached_for_the_local_executor(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    grid = write_grid(tmp_path)
+    backend = FakeBackend(log=str(tmp_path / "exec.log"), fail=("train/states_64/s0",))
+    common = {"grid": grid, "results": tmp_path / "results", "work": tmp_path / "runs"}
+    out = io.StringIO()
+    rows = ("teacher_none", "states_64", "oracle")
+    summary = run(RunArgs(**common, executor="ray", only=rows), backend=backend, out=out)
+    states = {summary.graph.jobs[k].slot: s for k, s in summary.states.items()}
+    assert states.pop("train/states_64/s0") == "failed"
+    assert states.pop("eval/states_64/s0") == "skipped"
+    assert set(states.values()) == {"done"}
+    assert "RuntimeError: injected failure in train/states_64/s0" in out.getvalue()
+    runs = Store(tmp_path / "results", create=False).runs_df()
+    assert sorted(runs["name"]) == ["oracle", "teacher_none"]
+    assert set(runs["status"]) == {"done"}
+
+    # The ledgers and outputs Ray's workers wrote are the local executor's cache too.
+    backend.fail = ()
+    again = run(RunArgs(**common, only=rows), backend=backend, out=io.StringIO())
+    assert sorted(again.graph.jobs[k].slot for k in again.executed) == [
+        "eval/states_64/s0", "train/states_64/s0"
+    ]  # fmt: skip
+    ran = [name for event, name in read_log(tmp_path / "exec.log") if event == "start"]
+    assert len(ran) == len(set(ran)) + 1  # only the failed training started twice
