@@ -28,12 +28,14 @@ class ActionExpert(nn.Module):
         # pi0-style fusion of the noisy action and the flow time.
         self.fuse = nn.Sequential(nn.Linear(2 * aw, aw), nn.SiLU(), nn.Linear(aw, aw))
         self.blocks = nn.ModuleList(
-            CrossBlock(aw, aw, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.action_layers)
+            CrossBlock(aw, aw, aw // cfg.head_dim, cfg.mlp_ratio) for _ in range(cfg.action_layers)
         )
         self.out_norm = nn.LayerNorm(aw)
         self.out = nn.Linear(aw, cfg.action_dim)
 
-    def context(self, text: torch.Tensor, proprio: torch.Tensor, features: torch.Tensor) -> list[KV]:
+    def context(
+        self, text: torch.Tensor, proprio: torch.Tensor, features: torch.Tensor
+    ) -> list[KV]:
         """Projects [instruction, proprio, features] once into every block's keys and values."""
         ctx = torch.cat(
             [

@@ -38,7 +38,9 @@ class SelfAttention(nn.Module):
         if prefix is None or prefix >= x.shape[1]:
             out = F.scaled_dot_product_attention(q, k, v)
         else:
-            head = F.scaled_dot_product_attention(q[:, :, :prefix], k[:, :, :prefix], v[:, :, :prefix])
+            head = F.scaled_dot_product_attention(
+                q[:, :, :prefix], k[:, :, :prefix], v[:, :, :prefix]
+            )
             tail = F.scaled_dot_product_attention(q[:, :, prefix:], k, v)
             out = torch.cat([head, tail], dim=2)
         return self.out(merge_heads(out))
@@ -65,14 +67,15 @@ class CrossAttention(nn.Module):
 
 
 class MLP(nn.Sequential):
-    def __init__(self, width: int, ratio: int) -> None:
-        super().__init__(nn.Linear(width, ratio * width), nn.GELU(), nn.Linear(ratio * width, width))
+    def __init__(self, width: int, ratio: float) -> None:
+        hidden = round(ratio * width)
+        super().__init__(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, width))
 
 
 class SelfBlock(nn.Module):
     """Self-attention then MLP (the video expert's block)."""
 
-    def __init__(self, width: int, heads: int, mlp_ratio: int) -> None:
+    def __init__(self, width: int, heads: int, mlp_ratio: float) -> None:
         super().__init__()
         self.norm1, self.norm2 = nn.LayerNorm(width), nn.LayerNorm(width)
         self.attn = SelfAttention(width, heads)
@@ -88,7 +91,7 @@ class CrossBlock(nn.Module):
     the decoding heads' and the action expert's block)."""
 
     def __init__(
-        self, width: int, context_width: int, heads: int, mlp_ratio: int, self_attn: bool = True
+        self, width: int, context_width: int, heads: int, mlp_ratio: float, self_attn: bool = True
     ) -> None:
         super().__init__()
         self.self_attn = SelfAttention(width, heads) if self_attn else None

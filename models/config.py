@@ -16,6 +16,11 @@ NUM_LATENT_TIMES = 3  # current (s0), h=1 (s1..s4), h=2 (s5..s8)
 INTERFACES = ("arps", "jepa_dense", "fast_wam")
 FUTURE_TARGETS = {"both": (1, 2), "near": (1,), "present": (0,)}
 STATE_LOSSES = ("both", "abs", "delta", "none")
+POSITIVE_INT_FIELDS = (
+    "width", "head_dim", "video_layers", "latent_dim", "dct_keep", "num_state_tokens",
+    "state_width", "predictor_blocks", "head_width", "action_width", "action_layers", "chunk",
+    "action_dim", "proprio_dim", "flow_steps", "text_dim",
+)  # fmt: skip
 
 
 class ModelConfigError(ValueError):
@@ -36,20 +41,21 @@ class PolicyConfig:
     features of the full-depth video expert, no predictor, no heads)."""
     width: int = 64
     """Hidden width of the video expert."""
-    heads: int = 4
-    """Attention heads in every transformer block (width and the other widths divide by it)."""
-    mlp_ratio: int = 4
+    head_dim: int = 16
+    """Channels per attention head in every block; each width must divide by it."""
+    mlp_ratio: float = 4.0
     """MLP hidden width as a multiple of the block width."""
     video_layers: int = 4
     """Depth L of the video expert."""
     extract_layer: int = 2
     """Layer l (1-based) whose first-frame hidden tokens H_t^l feed the predictor; the video
-    expert stops there at inference. The report's default is half depth (15 of 30)."""
+    expert stops there at inference. The report's default is half depth (15 of 30). The
+    Fast-WAM-style interface reads layer L whatever this is."""
     latent_dim: int = 48
     """Channels of a latent token: 3 colour channels x dct_keep^2 low-frequency DCT coefficients."""
     dct_keep: int = 4
     """Low-frequency DCT coefficients kept per patch side and colour channel by the tokenizer."""
-    num_queries: int = 32
+    num_state_tokens: int = 32
     """M, the number of predictive-state tokens, split evenly over the supervised horizons."""
     state_width: int = 64
     """Width of the predictor's tokens Z_t (the report sets it to the teacher width)."""
@@ -138,35 +144,61 @@ class PolicyConfig:
     def validate(self) -> PolicyConfig:
         """Raises ModelConfigError naming the first invalid field; returns self."""
         _check(self.interface in INTERFACES, "interface", f"expected one of {INTERFACES}")
-        for name in ("width", "heads", "video_layers", "latent_dim", "dct_keep", "num_queries",
-                     "state_width", "predictor_blocks", "head_width", "action_width",
-                     "action_layers", "chunk", "action_dim", "proprio_dim", "flow_steps",
-                     "text_dim", "mlp_ratio"):
+        for name in POSITIVE_INT_FIELDS:
             value = getattr(self, name)
-            _check(isinstance(value, int) and value > 0, name, f"expected a positive int, got {value!r}")
+            _check(
+                isinstance(value, int) and value > 0,
+                name,
+                f"expected a positive int, got {value!r}",
+            )
         for name in ("width", "state_width", "head_width", "action_width"):
-            _check(getattr(self, name) % self.heads == 0, name,
-                   f"{getattr(self, name)} is not divisible by heads={self.heads}")
-        _check(1 <= self.extract_layer <= self.video_layers, "extract_layer",
-               f"layer {self.extract_layer} is beyond the video expert's depth "
-               f"(1..{self.video_layers})")
-        _check(self.latent_dim == 3 * self.dct_keep**2, "latent_dim",
-               f"expected 3 * dct_keep^2 = {3 * self.dct_keep**2}, got {self.latent_dim}")
-        _check(self.future_target in FUTURE_TARGETS, "future_target",
-               f"expected one of {tuple(FUTURE_TARGETS)}, got {self.future_target!r}")
-        _check(self.num_queries % len(self.horizons) == 0, "num_queries",
-               f"M={self.num_queries} is not divisible by the {len(self.horizons)} horizons of "
-               f"future_target={self.future_target}")
-        _check(self.state_loss in STATE_LOSSES, "state_loss",
-               f"expected one of {STATE_LOSSES}, got {self.state_loss!r}")
-        _check(bool(re.fullmatch(r"[a-z0-9_]+", self.teacher)), "teacher",
-               f"expected `none` or a teacher name of [a-z0-9_], got {self.teacher!r}")
+            _check(
+                getattr(self, name) % self.head_dim == 0,
+                name,
+                f"{getattr(self, name)} is not divisible by head_dim={self.head_dim}",
+            )
+        _check(self.mlp_ratio > 0, "mlp_ratio", f"expected > 0, got {self.mlp_ratio}")
+        _check(
+            1 <= self.extract_layer <= self.video_layers,
+            "extract_layer",
+            f"layer {self.extract_layer} is beyond the video expert's depth "
+            f"(1..{self.video_layers})",
+        )
+        _check(
+            self.latent_dim == 3 * self.dct_keep**2,
+            "latent_dim",
+            f"expected 3 * dct_keep^2 = {3 * self.dct_keep**2}, got {self.latent_dim}",
+        )
+        _check(
+            self.future_target in FUTURE_TARGETS,
+            "future_target",
+            f"expected one of {tuple(FUTURE_TARGETS)}, got {self.future_target!r}",
+        )
+        _check(
+            self.num_state_tokens % len(self.horizons) == 0,
+            "num_state_tokens",
+            f"M={self.num_state_tokens} is not divisible by the {len(self.horizons)} horizons of "
+            f"future_target={self.future_target}",
+        )
+        _check(
+            self.state_loss in STATE_LOSSES,
+            "state_loss",
+            f"expected one of {STATE_LOSSES}, got {self.state_loss!r}",
+        )
+        _check(
+            bool(re.fullmatch(r"[a-z0-9_-]+", self.teacher)),
+            "teacher",
+            f"expected `none` or a teacher name of [a-z0-9_-], got {self.teacher!r}",
+        )
         _check(self.teacher_dim >= 0, "teacher_dim", "expected >= 0 (0: read from the cache)")
         self._validate_combinations()
         from models.text import TEXT_ENCODERS  # late: text imports nothing from here at import
 
-        _check(self.text_encoder in TEXT_ENCODERS, "text_encoder",
-               f"expected one of {sorted(TEXT_ENCODERS)}, got {self.text_encoder!r}")
+        _check(
+            self.text_encoder in TEXT_ENCODERS,
+            "text_encoder",
+            f"expected one of {sorted(TEXT_ENCODERS)}, got {self.text_encoder!r}",
+        )
         return self
 
     def _validate_combinations(self) -> None:
@@ -177,23 +209,26 @@ class PolicyConfig:
             )
         if self.interface == "fast_wam" and self.uses_teacher:
             raise ModelConfigError(
-                "teacher", f"interface fast_wam has no decoding heads; teacher={self.teacher} "
-                "needs interface arps or jepa_dense"
+                "teacher",
+                f"interface fast_wam has no decoding heads; teacher={self.teacher} "
+                "needs interface arps or jepa_dense",
             )
         if self.detach_predictor_input and self.interface != "arps":
             raise ModelConfigError(
-                "detach_predictor_input", f"only interface arps has a state predictor "
-                f"(interface is {self.interface})"
+                "detach_predictor_input",
+                f"only interface arps has a state predictor (interface is {self.interface})",
             )
         if self.uses_teacher and self.state_loss == "none":
             raise ModelConfigError(
-                "state_loss", f"teacher={self.teacher} supervises nothing with state_loss none; "
-                "set teacher none instead"
+                "state_loss",
+                f"teacher={self.teacher} supervises nothing with state_loss none; "
+                "set teacher none instead",
             )
         if self.future_target == "present" and self.state_loss == "delta" and self.uses_teacher:
             raise ModelConfigError(
-                "state_loss", "the temporal difference at h=0 is identically zero; "
-                "future_target=present needs state_loss abs or both"
+                "state_loss",
+                "the temporal difference at h=0 is identically zero; "
+                "future_target=present needs state_loss abs or both",
             )
         if self.video_loss_weight < 0:
             raise ModelConfigError("video_loss_weight", "expected >= 0")

@@ -17,7 +17,13 @@ class DecodingHead(nn.Module):
     def __init__(self, cfg: PolicyConfig, memory_width: int) -> None:
         super().__init__()
         self.positions = nn.Parameter(torch.randn(TOKENS_PER_TIME, cfg.head_width) * 0.02)
-        self.block = CrossBlock(cfg.head_width, memory_width, cfg.heads, cfg.mlp_ratio, self_attn=False)
+        self.block = CrossBlock(
+            cfg.head_width,
+            memory_width,
+            cfg.head_width // cfg.head_dim,
+            cfg.mlp_ratio,
+            self_attn=False,
+        )
         self.norm = nn.LayerNorm(cfg.head_width)
         self.proj = nn.Linear(cfg.head_width, cfg.teacher_dim)
 
@@ -36,7 +42,11 @@ class DecodingHeads(nn.Module):
             raise ValueError("teacher_dim: the decoding heads need the teacher width (> 0)")
         self.terms = cfg.state_terms
         self.heads = nn.ModuleDict(
-            {f"h{h}_{term}": DecodingHead(cfg, memory_width) for h in cfg.horizons for term in self.terms}
+            {
+                f"h{h}_{term}": DecodingHead(cfg, memory_width)
+                for h in cfg.horizons
+                for term in self.terms
+            }
         )
 
     def forward(self, memories: dict[int, torch.Tensor]) -> dict[str, torch.Tensor]:

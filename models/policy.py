@@ -136,9 +136,13 @@ class ArpsPolicy(nn.Module):
         terms["loss"] = total
         return terms
 
-    def _state_terms(self, memories: dict[int, torch.Tensor], batch: dict) -> dict[str, torch.Tensor]:
+    def _state_terms(
+        self, memories: dict[int, torch.Tensor], batch: dict
+    ) -> dict[str, torch.Tensor]:
         if batch.get("teacher") is None:
-            raise ValueError(f"batch: teacher {self.cfg.teacher} is set but the batch has no `teacher`")
+            raise ValueError(
+                f"batch: teacher {self.cfg.teacher} is set but the batch has no `teacher`"
+            )
         teacher = batch["teacher"].to(self.device)
         assert self.heads is not None
         preds = self.heads(memories)

@@ -15,9 +15,9 @@ class StatePredictor(nn.Module):
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__()
         self.horizons = cfg.horizons
-        self.per_horizon = cfg.num_queries // len(cfg.horizons)
+        self.per_horizon = cfg.num_state_tokens // len(cfg.horizons)
         sw = cfg.state_width
-        self.queries = nn.Parameter(torch.randn(cfg.num_queries, sw) * 0.02)
+        self.queries = nn.Parameter(torch.randn(cfg.num_state_tokens, sw) * 0.02)
         self.horizon_embed = nn.Embedding(NUM_LATENT_TIMES, sw)  # e_h for h in {0, 1, 2}
         self.register_buffer(
             "query_horizon",
@@ -25,17 +25,22 @@ class StatePredictor(nn.Module):
             persistent=False,
         )
         self.blocks = nn.ModuleList(
-            CrossBlock(sw, cfg.width, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.predictor_blocks)
+            CrossBlock(sw, cfg.width, sw // cfg.head_dim, cfg.mlp_ratio)
+            for _ in range(cfg.predictor_blocks)
         )
         self.norm = nn.LayerNorm(sw)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """features: H_t^l [B, 128, width] -> Z_t [B, M, state_width] (horizon groups in order)."""
-        z = (self.queries + self.horizon_embed(self.query_horizon)).expand(features.shape[0], -1, -1)
+        z = (self.queries + self.horizon_embed(self.query_horizon)).expand(
+            features.shape[0], -1, -1
+        )
         for block in self.blocks:
             z = block(z, context=features)
         return self.norm(z)
 
     def groups(self, z: torch.Tensor) -> dict[int, torch.Tensor]:
         """Z_t^(h) for every supervised horizon h."""
-        return {h: part for h, part in zip(self.horizons, z.split(self.per_horizon, dim=1), strict=True)}
+        return {
+            h: part for h, part in zip(self.horizons, z.split(self.per_horizon, dim=1), strict=True)
+        }

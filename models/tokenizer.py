@@ -58,7 +58,12 @@ class DCTTokenizer(nn.Module):
     def tokenize(self, images: torch.Tensor) -> torch.Tensor:
         """images: float in [-1, 1], [N, 2, H, W, 3] -> tokens [N, 128, C]."""
         n, views, h, w, _ = images.shape
-        if views != NUM_VIEWS or h % GRID_ROWS or w % GRID_COLS_PER_VIEW or h // GRID_ROWS != w // GRID_COLS_PER_VIEW:
+        if (
+            views != NUM_VIEWS
+            or h % GRID_ROWS
+            or w % GRID_COLS_PER_VIEW
+            or h // GRID_ROWS != w // GRID_COLS_PER_VIEW
+        ):
             raise ValueError(
                 f"frames: expected [N, {NUM_VIEWS}, H, W, 3] with square patches of an "
                 f"{GRID_ROWS}x{GRID_COLS_PER_VIEW} grid, got {tuple(images.shape)}"

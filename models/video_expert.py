@@ -31,7 +31,9 @@ class VideoExpert(nn.Module):
         self.pos = nn.Parameter(torch.randn(TOKENS_PER_TIME, w) * 0.02)
         self.time_slot = nn.Parameter(torch.randn(NUM_LATENT_TIMES, w) * 0.02)
         depth = cfg.feature_layer if inference_only else cfg.video_layers
-        self.blocks = nn.ModuleList(SelfBlock(w, cfg.heads, cfg.mlp_ratio) for _ in range(depth))
+        self.blocks = nn.ModuleList(
+            SelfBlock(w, w // cfg.head_dim, cfg.mlp_ratio) for _ in range(depth)
+        )
         if not inference_only:
             self.flow_time = TimeEmbedding(w)
             self.out_norm = nn.LayerNorm(w)
@@ -41,7 +43,9 @@ class VideoExpert(nn.Module):
         tokens = self.latent_in(current) + self.pos + self.time_slot[0]
         return torch.cat([self.text_in(text)[:, None], tokens], dim=1)
 
-    def encode_current(self, current: torch.Tensor, text: torch.Tensor, layers: int) -> torch.Tensor:
+    def encode_current(
+        self, current: torch.Tensor, text: torch.Tensor, layers: int
+    ) -> torch.Tensor:
         """Hidden states of the current latent tokens after `layers` blocks, running nothing
         else. current: [B, 128, C]; text: [B, text_dim] -> [B, 128, width]."""
         if not 1 <= layers <= len(self.blocks):

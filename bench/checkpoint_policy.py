@@ -1,0 +1,101 @@
+"""A trained checkpoint served through the Policy protocol (bench/policy.py).
+
+Loads with JSON and safetensors only (no pickle): `config.json` gives the model fields and the
+normalisation statistics, `model.safetensors` the inference weights (no decoding heads, the video
+expert only up to the layer inference runs). Runs torch on one thread: it lives in evaluation
+worker processes, one per core.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+
+from bench.errors import UserError
+from bench.policy import Observation
+from models.config import ModelConfigError, PolicyConfig
+from models.policy import ArpsPolicy
+
+VIEWS = ("third_person", "wrist")
+
+
+class CheckpointPolicy:
+    """`act(obs)` -> float32 [chunk, A] actions in the env's units, from the current frame."""
+
+    needs_images = True
+
+    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+        torch.set_num_threads(1)
+        self.path = Path(path)
+        config = _read_config(self.path / "config.json")
+        weights = self.path / "model.safetensors"
+        if not weights.is_file():
+            raise UserError(f"{weights}: missing (is the training finished? look for DONE)")
+        try:
+            self.cfg = PolicyConfig.from_dict(config["model"]).validate()
+        except (ModelConfigError, TypeError) as err:
+            raise UserError(f"{self.path / 'config.json'}: model: {err}") from None
+        self.name = f"{self.cfg.interface}:{self.path.name}"
+        self.model = ArpsPolicy(self.cfg, inference_only=True)
+        self.model.load_state_dict(load_file(str(weights), device=device), strict=True)
+        self.model.to(device).eval()
+        norm = config["normalization"]
+        self.low = np.asarray(norm["action_low"], np.float32)
+        self.high = np.asarray(norm["action_high"], np.float32)
+        self.proprio_mean = np.asarray(norm["proprio_mean"], np.float32)
+        self.proprio_std = np.asarray(norm["proprio_std"], np.float32)
+        self.image_size = tuple(config["image_size"])
+        self._generator = torch.Generator().manual_seed(0)
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        """Seeds the flow-matching noise so that an episode is reproducible."""
+        self._generator = torch.Generator().manual_seed(int(seed))
+
+    def act(self, obs: Observation) -> np.ndarray:
+        frames = torch.from_numpy(np.stack([self._image(obs, view) for view in VIEWS]))[None]
+        proprio = (np.asarray(obs.proprio, np.float32) - self.proprio_mean) / self.proprio_std
+        if proprio.shape != self.proprio_mean.shape:
+            raise UserError(
+                f"observation: proprio has shape {proprio.shape}, the checkpoint expects "
+                f"{self.proprio_mean.shape}"
+            )
+        chunk = (
+            self.model.predict_chunk(
+                frames,
+                torch.from_numpy(proprio)[None],
+                [obs.instruction],
+                generator=self._generator,
+            )[0]
+            .cpu()
+            .numpy()
+        )
+        return (self.low + (chunk + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+    def _image(self, obs: Observation, view: str) -> np.ndarray:
+        image = obs.images.get(view)
+        if image is None:
+            raise UserError(f"observation: no {view!r} image (has {sorted(obs.images)})")
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or tuple(image.shape) != (*self.image_size, 3):
+            raise UserError(
+                f"observation: {view} image is {image.dtype} {tuple(image.shape)}, the checkpoint "
+                f"was trained on uint8 {(*self.image_size, 3)}"
+            )
+        return image
+
+
+def _read_config(path: Path) -> dict:
+    if not path.is_file():
+        raise UserError(f"{path}: missing; not a checkpoint directory")
+    try:
+        config = json.loads(path.read_text())
+    except ValueError as err:
+        raise UserError(f"{path}: not valid JSON ({err})") from None
+    for key in ("model", "normalization", "image_size"):
+        if key not in config:
+            raise UserError(f"{path}: missing `{key}`")
+    return config

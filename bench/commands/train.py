@@ -1,0 +1,96 @@
+"""`perturbation-suite train` and `train-throughput`: train a policy; measure training speed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from bench.errors import UserError
+
+
+def parse_sets(pairs: list[str]) -> dict[str, str]:
+    """["key=value", ...] -> {key: value}; a pair without `=` is an error naming it."""
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"--set {pair!r}: expected KEY=VALUE")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _keys_help() -> str:
+    from bench.train import settable_keys
+
+    lines = [f"  {key:<24} {doc}" for key, doc in settable_keys().items()]
+    return "keys for --set (model fields, then training fields):\n" + "\n".join(lines)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train an ARPS-family policy on demonstrations",
+        description="Trains a policy of a scale profile (suites/profiles/) with --set overrides "
+        "into a checkpoint directory (safetensors + config.json). Rerunning resumes an "
+        "interrupted run and returns a finished one at once.",
+        epilog=_keys_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--data", required=True, help="dataset directory (perturbation-suite collect)")
+    p.add_argument(
+        "--profile", default="quick", help="scale profile: quick, mini, paper or a YAML path"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a profile field or ablation switch (repeatable)",
+    )
+    p.add_argument("--out", required=True, help="checkpoint directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "train-throughput",
+        help="training samples/s of a profile on a dataset",
+        description="Runs training steps (data loading included, no checkpoints) after a "
+        "warm-up and prints samples/s.",
+        epilog=_keys_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--data", required=True, help="dataset directory")
+    p.add_argument("--profile", default="quick", help="scale profile name or YAML path")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override")
+    p.add_argument("--steps", type=int, default=20, help="timed steps")
+    p.add_argument("--warmup", type=int, default=3, help="untimed steps first")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_throughput)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from bench.train import resolve_config, train
+
+    cfg = resolve_config(args.profile, parse_sets(args.set))
+    out = train(cfg, args.data, args.out, progress=not args.no_progress)
+    done = json.loads((out / "DONE").read_text())
+    rate = done.get("samples_per_s")
+    speed = f", {rate} samples/s" if rate else " (already finished)"
+    print(f"checkpoint {out} (config {cfg.hash()}): {done['steps']} steps{speed}")
+    return 0
+
+
+def cmd_throughput(args: argparse.Namespace) -> int:
+    from bench.train import measure_throughput, resolve_config
+
+    cfg = resolve_config(args.profile, parse_sets(args.set))
+    figures = measure_throughput(cfg, args.data, args.steps, args.warmup)
+    if args.json:
+        print(json.dumps(figures, indent=2))
+        return 0
+    print(
+        f"train-throughput {cfg.profile}: {figures['samples_per_s']:.1f} samples/s "
+        f"({figures['steps_per_s']:.2f} steps/s, batch {figures['batch_size']}, "
+        f"{figures['threads']} thread(s), {figures['parameters']:,} parameters)"
+    )
+    return 0

@@ -1,0 +1,26 @@
+# mini: the scale meant to reach the success bar (>= 60 % in-domain on PickCube-v1 and
+# PushCube-v1) in about 45 minutes of training on the 2-core machine. One torch thread: at these
+# sizes a second intra-op thread made a step slower there (29.6 vs 38.0 samples/s), so the second
+# core is left to the orchestrator and evaluation. 3000 steps x 32 windows at ~38 samples/s.
+description: Small ARPS policy (width 64, 4 video layers, l = 2) trained for ~45 minutes on 2 cores.
+model:
+  width: 64
+  head_dim: 16
+  mlp_ratio: 4.0
+  video_layers: 4
+  extract_layer: mid
+  dct_keep: 4
+  num_state_tokens: 32
+  state_width: 64
+  predictor_blocks: 3
+  head_width: 64
+  action_width: 64
+  action_layers: 4
+  text_dim: 256
+train:
+  steps: 3000
+  batch_size: 32
+  lr: 5.0e-4
+  threads: 1
+  ckpt_every: 500
+  log_every: 50

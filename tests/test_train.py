@@ -1,0 +1,236 @@
+"""The training loop: config resolution, checkpoints, resume, determinism, the checkpoint policy."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+from synthetic import NORMALIZATION, SyntheticWindows, write_synthetic_dataset
+
+from bench.checkpoint_policy import CheckpointPolicy
+from bench.cli import main
+from bench.errors import ConfigError, UserError
+from bench.policy import Observation
+from bench.profiles import load_profile
+from bench.train import fit, lr_at, resolve_config, train
+
+TINY = {
+    "width": 16,
+    "head_dim": 8,
+    "video_layers": 2,
+    "extract_layer": 1,
+    "num_state_tokens": 8,
+    "state_width": 16,
+    "head_width": 16,
+    "action_width": 16,
+    "action_layers": 1,
+    "predictor_blocks": 1,
+    "text_dim": 32,
+    "steps": 6,
+    "batch_size": 4,
+    "ckpt_every": 2,
+    "log_every": 1,
+    "threads": 1,
+}
+
+
+def tiny_cfg(**overrides):
+    return resolve_config("quick", {**TINY, **overrides})
+
+
+@pytest.fixture(scope="module")
+def windows() -> SyntheticWindows:
+    return SyntheticWindows(n=12, size=32)
+
+
+def test_profiles_resolve_and_refuse_bad_keys_naming_them(tmp_path: Path) -> None:
+    for name in ("quick", "mini", "paper"):
+        cfg = resolve_config(name)
+        assert cfg.profile == name and cfg.model.extract_layer == cfg.model.video_layers // 2
+    assert resolve_config("paper").model.video_layers == 30
+    assert resolve_config("quick", {"extract_layer": "last"}).model.extract_layer == 4
+    cases = [
+        ({"num_state_tokens": "31", "future_target": "both"}, "num_state_tokens"),
+        ({"state_loss": "delta"}, "state_loss"),
+        ({"extract_layer": "7"}, "extract_layer"),
+        ({"no_such_key": "1"}, "no_such_key"),
+        ({"steps": "many"}, "steps"),
+        ({"detach_predictor_input": "maybe"}, "detach_predictor_input"),
+    ]
+    for overrides, field in cases:
+        with pytest.raises(ConfigError) as err:
+            resolve_config("quick", overrides)
+        assert err.value.field == field and err.value.file == "--set"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model:\n  widht: 3\n")
+    with pytest.raises(ConfigError) as err:
+        load_profile(bad)
+    assert err.value.field == "model.widht"
+    with pytest.raises(UserError, match="known profiles"):
+        load_profile("huge")
+
+
+def test_config_hash_is_stable_and_ignores_how_a_run_is_carried_out() -> None:
+    a = resolve_config("quick", {"threads": 2, "log_every": 5})
+    assert a.hash() == resolve_config("quick").hash()
+    assert a.hash() == resolve_config("quick", {"extract_layer": "mid"}).hash()
+    assert a.hash() != resolve_config("quick", {"num_state_tokens": 64}).hash()
+    assert a.hash() != resolve_config("quick", {"seed": 1}).hash()
+
+
+def test_schedule_warms_up_linearly_then_decays_by_cosine() -> None:
+    cfg = resolve_config("quick", {"steps": 100, "lr": 1.0})
+    lrs = [lr_at(s, cfg) for s in range(100)]
+    assert lrs[:5] == pytest.approx([0.2, 0.4, 0.6, 0.8, 1.0])
+    assert all(a >= b for a, b in zip(lrs[4:], lrs[5:], strict=False)) and lrs[-1] < 0.01
+
+
+def forbid_unpickling(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*_args, **_kwargs):
+        raise AssertionError("a checkpoint was unpickled")
+
+    for module, name in ((torch, "load"), (pickle, "load"), (pickle, "loads")):
+        monkeypatch.setattr(module, name, refuse)
+
+
+def test_fit_writes_a_checkpoint_that_the_policy_loads_without_heads(
+    tmp_path: Path, windows: SyntheticWindows, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = tiny_cfg()
+    out = fit(cfg, windows, tmp_path / "ck", NORMALIZATION, progress=False)
+    files = {p.name for p in out.iterdir()}
+    assert {
+        "config.json",
+        "model.safetensors",
+        "train_state.safetensors",
+        "DONE",
+        "metrics.jsonl",
+    } <= files
+    record = json.loads((out / "config.json").read_text())
+    assert record["hash"] == cfg.hash() and record["normalization"] == NORMALIZATION
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == list(range(1, 7))
+    assert {"loss", "video", "action", "lr", "samples_per_s"} <= set(rows[0])
+    assert not any(k.startswith("heads.") for k in load_file(str(out / "model.safetensors")))
+
+    forbid_unpickling(monkeypatch)
+    policy = CheckpointPolicy(out)
+    assert policy.needs_images and torch.get_num_threads() == 1
+    item = windows[0]
+    obs = Observation(
+        images={
+            "third_person": item["frames"][0, 0].numpy(),
+            "wrist": item["frames"][0, 1].numpy(),
+        },
+        proprio=np.arange(15, dtype=np.float32),
+        instruction=item["instruction"],
+    )
+    policy.reset("PushCube-v1", item["instruction"], seed=3)
+    chunk = policy.act(obs)
+    assert chunk.dtype == np.float32 and chunk.shape == (32, 4)
+    assert np.all(chunk[:, 3] <= 0.5) and np.all(chunk[:, 3] >= -0.5)  # denormalised gripper
+    policy.reset("PushCube-v1", item["instruction"], seed=3)
+    np.testing.assert_array_equal(chunk, policy.act(obs))
+    with pytest.raises(UserError, match="image"):
+        policy.act(
+            Observation(
+                {"third_person": np.zeros((64, 64, 3), np.uint8), "wrist": obs.images["wrist"]},
+                obs.proprio,
+                obs.instruction,
+            )
+        )
+
+
+def test_a_finished_run_is_returned_at_once_and_another_config_is_refused(
+    tmp_path: Path, windows: SyntheticWindows
+) -> None:
+    cfg = tiny_cfg(steps=2)
+    out = fit(cfg, windows, tmp_path / "ck", NORMALIZATION, progress=False)
+    stamp = (out / "model.safetensors").stat().st_mtime_ns
+    assert fit(cfg, windows, out, NORMALIZATION, progress=False) == out
+    assert (out / "model.safetensors").stat().st_mtime_ns == stamp
+    with pytest.raises(UserError, match="another config"):
+        fit(tiny_cfg(steps=3), windows, out, NORMALIZATION, progress=False)
+
+
+class Killed(Exception):
+    pass
+
+
+def test_resume_after_a_kill_reproduces_the_uninterrupted_parameters(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = tiny_cfg(teacher="jepa-mini")
+    teacher_windows = SyntheticWindows(n=12, size=32, teacher_dim=8)
+    whole = fit(cfg, teacher_windows, tmp_path / "whole", NORMALIZATION, progress=False)
+
+    def kill_after_step_3(step: int) -> None:
+        if step == 3:
+            raise Killed  # after the step-2 checkpoint, before the step-4 one
+
+    with pytest.raises(Killed):
+        fit(
+            cfg,
+            teacher_windows,
+            tmp_path / "cut",
+            NORMALIZATION,
+            progress=False,
+            on_step=kill_after_step_3,
+        )
+    assert not (tmp_path / "cut" / "DONE").exists()
+    forbid_unpickling(monkeypatch)
+    resumed = fit(cfg, teacher_windows, tmp_path / "cut", NORMALIZATION, progress=False)
+    for name in ("train_state.safetensors", "model.safetensors"):
+        a, b = load_file(str(whole / name)), load_file(str(resumed / name))
+        assert a.keys() == b.keys() and any(k.startswith("model.heads.") for k in a) == (
+            name[0] == "t"
+        )
+        for key in a:
+            assert torch.equal(a[key], b[key]), key
+    steps = [json.loads(x)["step"] for x in (resumed / "metrics.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, 7))  # no step logged twice
+
+
+def test_the_same_seed_gives_the_same_run_and_another_seed_does_not(
+    tmp_path: Path, windows: SyntheticWindows
+) -> None:
+    runs = [
+        fit(tiny_cfg(steps=2, seed=s), windows, tmp_path / f"r{i}", NORMALIZATION, progress=False)
+        for i, s in enumerate((0, 0, 1))
+    ]
+    weights = [load_file(str(r / "model.safetensors")) for r in runs]
+    key = next(iter(weights[0]))
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert not torch.equal(weights[0][key], weights[2][key])
+
+
+def test_cli_refuses_a_bad_switch_with_exit_2_and_lists_keys_in_help(capsys) -> None:
+    assert main(["train", "--data", "nowhere", "--out", "x", "--set", "num_state_tokens=31"]) == 2
+    assert "num_state_tokens" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = capsys.readouterr().out
+    assert all(
+        key in out for key in ("num_state_tokens", "video_loss_weight", "interface", "steps")
+    )
+
+
+def test_train_reads_a_dataset_directory_end_to_end(tmp_path: Path) -> None:
+    from bench.data import WindowDataset
+    from bench.train import measure_throughput
+
+    data = write_synthetic_dataset(tmp_path / "data")
+    cfg = tiny_cfg(steps=3)
+    out = train(cfg, data, tmp_path / "ck", progress=False)
+    record = json.loads((out / "config.json").read_text())
+    assert record["normalization"] == NORMALIZATION and record["image_size"] == [32, 32]
+    assert record["data"]["windows"] == len(WindowDataset(data, "train")) > 0
+    assert (out / "DONE").is_file()
+    assert train(cfg, data, out, progress=False) == out
+    figures = measure_throughput(cfg, data, steps=2, warmup=1)
+    assert figures["samples_per_s"] > 0 and figures["batch_size"] == 4
