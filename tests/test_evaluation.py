@@ -109,8 +109,11 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path) -> None:
     while time.time() < deadline:
         if db.exists():
             with sqlite3.connect(db) as c:
-                if c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0] >= 3:
-                    break
+                try:
+                    if c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0] >= 3:
+                        break
+                except sqlite3.OperationalError:  # the schema is not created yet
+                    pass
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()

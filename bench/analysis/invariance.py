@@ -1,0 +1,277 @@
+"""Invariance of the state to re-rendering: one simulator state, several looks.
+
+Scenes: `scenes` in-domain episodes per task, evenly spaced over the suite's in-domain seeds. In
+each, the scripted expert acts for `warmup_steps` steps (the same simulator states for every
+checkpoint, and states like those of the demonstrations), then the simulator state is saved
+(`get_state_dict`) and rendered
+- clean;
+- under each image corruption: every kind of `bench.perturb.noise.corrupt` at the severity of each
+  noise level of the suite (severity 3 when the suite has no noise category), applied to the
+  clean third-person image as an evaluation does;
+- under each light and background level of the suite: `env.reset(variant)` rebuilds the scene
+  with the perturbation, then `set_state_dict(saved)` puts the robot and objects back;
+- clean again after a rebuild (`clean / rerender`): checks that restoring the state reproduces
+  the clean state (normalised distance about 0).
+
+Distance: the cosine distance between the flattened clean and perturbed states, divided by the
+mean cosine distance between the clean states of different scenes of the same task (1.0: the
+perturbation moves the state as far as another episode of the task does); averaged over scenes.
+
+Success change: per category, perturbed-arm minus clean-arm success (points) over the variants
+whose both arms are stored, in the evaluations of the same checkpoint on the same suite; empty
+(with a note) when the results store holds none.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bench.analysis.output import row
+from bench.analysis.states import encode
+from bench.checkpoint_policy import CheckpointPolicy
+from bench.envs import EnvPool, SuiteEnv
+from bench.errors import UserError
+from bench.perturb.noise import corrupt
+from bench.suite import NOISE_KINDS, Suite, Variant, stable_seed
+
+SCENE_CATEGORIES = ("light", "background")  # re-rendered by rebuilding the scene
+CATEGORIES = ("noise", *SCENE_CATEGORIES)
+DEFAULT_SEVERITY = 3
+
+
+@dataclass
+class View:
+    """One rendering of a saved simulator state."""
+
+    scene: int  # index of the scene in the analysis
+    task: str
+    category: str  # "clean", "noise", "light" or "background"
+    condition: str  # e.g. "L3", "fog s3", "" (clean) or "rerender"
+    images: dict[str, np.ndarray]
+    proprio: np.ndarray
+    instruction: str
+
+
+def scene_variants(suite: Suite, scenes: int) -> list[Variant]:
+    """`scenes` in-domain variants per task, evenly spaced over the suite's in-domain seeds."""
+    if scenes < 2:
+        raise UserError("--scenes: expected >= 2 (distances are normalised between scenes)")
+    out = []
+    for task in suite.tasks:
+        pool = suite.in_domain(task)
+        if len(pool) < 2:
+            raise UserError(
+                f"{suite.path}: in_domain.episodes: the invariance analysis needs at least 2 "
+                f"in-domain scenes per task (distances are normalised between scenes), got "
+                f"{len(pool)}"
+            )
+        pick = np.unique(np.linspace(0, len(pool) - 1, min(scenes, len(pool))).round())
+        out += [pool[int(i)] for i in pick]
+    return out
+
+
+def severities(suite: Suite) -> list[int]:
+    """The distinct corruption severities of the suite's noise levels."""
+    cat = suite.categories.get("noise")
+    if cat is None:
+        return [DEFAULT_SEVERITY]
+    return sorted({int(lv.params.get("severity", DEFAULT_SEVERITY)) for lv in cat.levels})
+
+
+def warm_up(env: SuiteEnv, scene: Variant, steps: int) -> None:
+    """Resets to the scene and lets the scripted expert act for `steps` steps (or to success)."""
+    from bench.experts import ExpertPolicy
+
+    env.reset(scene)
+    expert = ExpertPolicy()
+    expert.reset(scene.task, scene.instruction, scene.seed)
+    for _ in range(steps):
+        action = expert.act(env.observe(render=False))[0]
+        if env.step(action).success:
+            break
+
+
+def render_scene(
+    env: SuiteEnv, suite: Suite, scene: Variant, index: int, warmup: int
+) -> list[View]:
+    """Every look of one saved simulator state (see the module docstring)."""
+    warm_up(env, scene, warmup)
+    saved = env.base.get_state_dict()
+
+    def view(category: str, condition: str, images: dict[str, np.ndarray]) -> View:
+        return View(
+            index, scene.task, category, condition, images, env.proprio(), scene.instruction
+        )
+
+    clean = env.render()
+    views = [view("clean", "", clean)]
+    for severity in severities(suite):
+        for kind in NOISE_KINDS:
+            seed = stable_seed(suite.seed, f"{scene.id}/{kind}/{severity}")
+            image = corrupt(clean["third_person"], kind, severity, seed)
+            views.append(view("noise", f"{kind} s{severity}", {**clean, "third_person": image}))
+    for category in SCENE_CATEGORIES:
+        for level, variant in level_variants(suite, scene.task, category, index):
+            env.reset(variant)
+            env.base.set_state_dict(saved)
+            views.append(view(category, f"L{level}", env.render()))
+    env.reset(scene)
+    env.base.set_state_dict(saved)
+    views.append(view("clean", "rerender", env.render()))
+    return views
+
+
+def level_variants(suite: Suite, task: str, category: str, index: int) -> list[tuple[int, Variant]]:
+    """One variant per level of a category (the scene index picks among the level's variants)."""
+    if category not in suite.categories:
+        return []
+    variants = suite.variants(task, category)
+    out = []
+    for level in suite.categories[category].levels:
+        members = [v for v in variants if v.level == level.level]
+        out.append((level.level, members[index % len(members)]))
+    return out
+
+
+def cosine_distance(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a.reshape(-1).astype(np.float64), b.reshape(-1).astype(np.float64)
+    return float(1.0 - a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
+
+
+def distance_rows(name: str, views: list[View], states: np.ndarray) -> list[dict]:
+    """Normalised distances per condition and per category, and the normaliser itself."""
+    clean = {v.scene: z for v, z in zip(views, states, strict=True) if _is_clean(v)}
+    tasks = {v.scene: v.task for v in views}
+    between = [
+        cosine_distance(clean[a], clean[b])
+        for a in clean
+        for b in clean
+        if a < b and tasks[a] == tasks[b]
+    ]
+    scale = max(float(np.mean(between)), 1e-12)
+    by_condition: dict[tuple[str, str], list[float]] = {}
+    for v, z in zip(views, states, strict=True):
+        if not _is_clean(v):
+            distance = cosine_distance(clean[v.scene], z) / scale
+            by_condition.setdefault((v.category, v.condition), []).append(distance)
+    for category in CATEGORIES:
+        pooled = [x for (c, _), xs in by_condition.items() if c == category for x in xs]
+        if pooled:
+            by_condition[(category, "mean")] = pooled
+    rows = [row("invariance", name, "between_scene_distance", scale, len(between), "clean")]
+    for (category, condition), values in by_condition.items():
+        rows.append(
+            row(
+                "invariance",
+                name,
+                "normalised_distance",
+                float(np.mean(values)),
+                len(values),
+                category,
+                condition,
+            )
+        )
+    return rows
+
+
+def _is_clean(view: View) -> bool:
+    """The first clean rendering of a scene (the reference every other view is compared to)."""
+    return view.category == "clean" and not view.condition
+
+
+def invariance_rows(
+    policies: dict[str, CheckpointPolicy],
+    suite: Suite,
+    pool: EnvPool,
+    scenes: int,
+    warmup_steps: int,
+    results: Path | None,
+    echo: Any = print,
+) -> list[dict]:
+    """Renders every scene once, encodes it with every policy, and pairs with stored success."""
+    views: list[View] = []
+    for index, scene in enumerate(scene_variants(suite, scenes)):
+        views += render_scene(pool.get(scene.task), suite, scene, index, warmup_steps)
+        echo(f"invariance: scene {scene.id} rendered ({len(views)} views so far)")
+    third = np.stack([v.images["third_person"] for v in views])
+    wrist = np.stack([v.images["wrist"] for v in views])
+    proprio = np.stack([v.proprio for v in views]).astype(np.float32)
+    instructions = [v.instruction for v in views]
+    rows = []
+    for name, policy in policies.items():
+        states = encode(policy, third, wrist, proprio, instructions, f"suite {suite.path}")
+        rows += distance_rows(name, views, states)
+        rows += success_change_rows(name, policy.path, suite, results)
+    return rows
+
+
+# --------------------------------------------------------------------------- stored success
+
+
+def success_change_rows(name: str, path: Path, suite: Suite, results: Path | None) -> list[dict]:
+    """Perturbed - clean success (points) per category from the store, or empty with a note."""
+    episodes, why = stored_episodes(path, suite, results)
+    rows = []
+    for category in CATEGORIES:
+        if category not in suite.categories:
+            continue
+        change, pairs, note = np.nan, 0, why
+        if episodes is not None:
+            own = episodes[episodes["category"] == category]
+            arms = own.pivot_table(
+                index="variant_id", columns="arm", values="success", aggfunc="first"
+            )
+            if {"perturbed", "clean"} <= set(arms.columns):
+                arms = arms.dropna(subset=["perturbed", "clean"])
+                pairs = len(arms)
+            if pairs:
+                change = 100.0 * float(arms["perturbed"].mean() - arms["clean"].mean())
+                note = ""
+            else:
+                note = f"no {category} variants with both arms stored for this checkpoint"
+        rows.append(
+            row("invariance", name, "success_change_points", change, pairs, category, "store", note)
+        )
+    return rows
+
+
+def stored_episodes(
+    path: Path, suite: Suite, results: Path | None
+) -> tuple[pd.DataFrame | None, str]:
+    """Error-free episodes of this checkpoint on this suite (latest row per variant and arm),
+    matched by the run's policy path or by the checkpoint's identity hash."""
+    from bench.policies import policy_identity
+    from bench.store import DB_NAME, Store
+
+    if results is None or not (Path(results) / DB_NAME).is_file():
+        return None, f"no results store ({results}): success change not available"
+    store = Store(results, create=False)
+    runs = store.runs_df()
+    identity = policy_identity(str(path))
+
+    def same(run: pd.Series) -> bool:
+        recorded = json.loads(run["config_json"]).get("policy")
+        try:
+            same_path = Path(run["policy"]).resolve() == Path(path).resolve()
+        except (OSError, ValueError):
+            same_path = False
+        return same_path or recorded == identity
+
+    matched = (
+        runs[(runs["suite_hash"] == suite.raw_hash) & runs.apply(same, axis=1)]
+        if len(runs)
+        else runs
+    )
+    if matched.empty:
+        return None, f"no evaluation of {path} on suite {suite.raw_hash} in {results}"
+    episodes = store.episodes_df(list(matched["run_id"]))
+    episodes = episodes[episodes["error"].isna()].sort_values("created_at")
+    episodes = episodes.drop_duplicates(["variant_id", "arm"], keep="last")
+    episodes = episodes.assign(success=episodes["success"].astype(float))
+    return episodes, ""

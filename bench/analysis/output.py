@@ -1,0 +1,154 @@
+"""The state-analysis table (tidy rows; Markdown pivots and CSV) and its PNG plots.
+
+One row per (analysis, policy, category, condition, metric). In the Markdown file every metric is
+a pivot with one column per policy; the CSV keeps the tidy rows. Files are written to temporary
+names and renamed, so a killed run never leaves a half-written table.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: plots are files
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+COLUMNS = ("analysis", "policy", "category", "condition", "metric", "value", "n", "note")
+TITLES = {
+    ("neighbours", "trajectory_cosine"): "Future-behaviour neighbours: centred trajectory cosine",
+    ("invariance", "normalised_distance"): "Invariance: clean-vs-perturbed state distance / "
+    "between-scene distance",
+    ("invariance", "between_scene_distance"): "Invariance: mean cosine distance between scenes",
+    ("invariance", "success_change_points"): "Invariance: stored success change, perturbed - "
+    "clean arm (points)",
+    ("noise", "state_rms"): "State noise: state RMS (noise scale of dose 1)",
+    ("noise", "success_rate"): "State noise: closed-loop success rate per dose",
+    ("noise", "drop_points"): "State noise: success drop, smallest to largest dose (points)",
+}
+
+
+def row(
+    analysis: str,
+    policy: str,
+    metric: str,
+    value: float,
+    n: int,
+    category: str = "",
+    condition: str = "",
+    note: str = "",
+) -> dict[str, Any]:
+    """One tidy row of the table."""
+    return {
+        "analysis": analysis,
+        "policy": policy,
+        "category": category,
+        "condition": condition,
+        "metric": metric,
+        "value": float(value),
+        "n": int(n),
+        "note": note,
+    }
+
+
+def markdown(df: pd.DataFrame, header: list[str]) -> str:
+    """Every (analysis, metric) as a pivot table, policies as columns, then the notes."""
+    lines = ["# State analyses", "", *header, ""]
+    for (analysis, metric), part in df.groupby(["analysis", "metric"], sort=False):
+        lines += [f"## {TITLES.get((analysis, metric), f'{analysis}: {metric}')}", ""]
+        policies = list(dict.fromkeys(part["policy"]))
+        keys = list(dict.fromkeys(zip(part["category"], part["condition"], strict=True)))
+        cells = {(r.category, r.condition, r.policy): r for r in part.itertuples()}
+        lines.append("| category | condition | " + " | ".join(policies) + " |")
+        lines.append("|---|---|" + "---|" * len(policies))
+        for category, condition in keys:
+            values = [_cell(cells.get((category, condition, p))) for p in policies]
+            lines.append(f"| {category} | {condition} | " + " | ".join(values) + " |")
+        lines.append("")
+    notes = sorted({(r.policy, r.note) for r in df.itertuples() if r.note})
+    if notes:
+        lines += ["## Notes", ""] + [f"- {policy}: {note}" for policy, note in notes] + [""]
+    return "\n".join(lines)
+
+
+def _cell(r: Any) -> str:
+    if r is None or math.isnan(r.value):
+        return ""
+    return f"{r.value:.4g} (n={r.n})"
+
+
+def write_text(path: Path, text: str) -> Path:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def write_csv(path: Path, df: pd.DataFrame) -> Path:
+    return write_text(path, df.to_csv(index=False))
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def plot_neighbours(df: pd.DataFrame, path: Path) -> Path:
+    """One bar per policy, the random baselines as horizontal lines."""
+    part = df[(df["analysis"] == "neighbours") & (df["metric"] == "trajectory_cosine")]
+    bars = part[~part["policy"].isin(("random_states", "random_neighbour"))]
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(bars) + 2), 3.8))
+    ax.bar(bars["policy"], bars["value"], color="tab:blue")
+    for name, style in (("random_states", "--"), ("random_neighbour", ":")):
+        for value in part.loc[part["policy"] == name, "value"]:
+            ax.axhline(value, color="grey", linestyle=style, label=f"{name} ({value:.2f})")
+    ax.set_ylim(min(-0.2, float(part["value"].min()) - 0.05), 1.0)
+    ax.set_ylabel("trajectory cosine of the nearest state")
+    ax.set_title("Future-behaviour neighbours")
+    ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_invariance(df: pd.DataFrame, path: Path) -> Path:
+    """Grouped bars: normalised distance per level / corruption, one bar per policy."""
+    part = df[(df["analysis"] == "invariance") & (df["metric"] == "normalised_distance")]
+    part = part[part["condition"] != "mean"]
+    labels = list(dict.fromkeys(part["category"] + " " + part["condition"]))
+    policies = list(dict.fromkeys(part["policy"]))
+    width = 0.8 / max(1, len(policies))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(labels) * max(1, len(policies))), 4.2))
+    for i, policy in enumerate(policies):
+        own = part[part["policy"] == policy]
+        values = dict(zip(own["category"] + " " + own["condition"], own["value"], strict=True))
+        xs = [k - 0.4 + (i + 0.5) * width for k in range(len(labels))]
+        ax.bar(xs, [values.get(label, math.nan) for label in labels], width, label=policy)
+    ax.axhline(1.0, color="grey", linestyle="--", label="between-scene distance")
+    ax.set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize="small")
+    ax.set_ylabel("state distance / between-scene distance")
+    ax.set_title("Invariance of the state to re-rendering and corruption")
+    ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_noise(df: pd.DataFrame, path: Path) -> Path:
+    """Success rate against the noise dose, one line per policy (all variants of the set)."""
+    part = df[
+        (df["analysis"] == "noise") & (df["metric"] == "success_rate") & (df["category"] == "all")
+    ]
+    fig, ax = plt.subplots(figsize=(5.0, 3.8))
+    for policy, own in part.groupby("policy", sort=False):
+        doses = [float(c.split()[1]) for c in own["condition"]]
+        ax.plot(doses, 100 * own["value"], marker="o", label=policy)
+    ax.set_xlabel("noise dose (x state RMS)")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-5, 105)
+    ax.set_title("Closed-loop success under state noise")
+    ax.legend(fontsize="small")
+    return _save(fig, path)

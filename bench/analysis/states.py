@@ -1,0 +1,141 @@
+"""Z_t at inference, read and perturbed through a forward hook on `model.interface`.
+
+`Interface.forward(h)` returns `(features, per_horizon)`; `features` is what the action expert
+reads: Z_t [B, M, C] for ARPS, the dense features [B, 128, C] for jepa_dense / fast_wam. A hook
+sees exactly what inference feeds the action expert, for every interface, without changing the
+model's code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from bench.checkpoint_policy import VIEWS, CheckpointPolicy
+from bench.errors import UserError
+from bench.policy import Observation
+
+Perturb = Callable[[torch.Tensor], torch.Tensor]
+BATCH = 32  # samples per forward pass when encoding many observations
+
+
+class StateTap:
+    """While active (a context manager), keeps the last features of `model.interface` in `last`
+    and, when `perturb` is given, hands the action expert `perturb(features)` instead."""
+
+    def __init__(self, model: torch.nn.Module, perturb: Perturb | None = None) -> None:
+        self.model, self.perturb = model, perturb
+        self.last: torch.Tensor | None = None
+        self._handle: Any = None
+
+    def __enter__(self) -> StateTap:
+        self._handle = self.model.interface.register_forward_hook(self._hook)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._handle.remove()
+        self._handle = None
+
+    def _hook(self, module: torch.nn.Module, args: Any, output: Any) -> Any:
+        features, per_horizon = output
+        if self.perturb is not None:
+            features = self.perturb(features)
+        self.last = features.detach()
+        return features, per_horizon
+
+
+def encode(
+    policy: CheckpointPolicy,
+    third_person: np.ndarray,
+    wrist: np.ndarray,
+    proprio: np.ndarray,
+    instructions: Sequence[str],
+    source: str = "observations",
+) -> np.ndarray:
+    """The states float32 [n, tokens, C] the checkpoint computes from n raw observations.
+
+    Args:
+        third_person, wrist: uint8 [n, H, W, 3] at the checkpoint's training resolution.
+        proprio: raw (not normalised) proprio [n, P]; normalised with the checkpoint's statistics.
+        instructions: n strings.
+        source: where the observations come from, for error messages.
+    """
+    size = (*policy.image_size, 3)
+    for view, images in zip(VIEWS, (third_person, wrist), strict=True):
+        if images.dtype != np.uint8 or tuple(images.shape[1:]) != size:
+            raise UserError(
+                f"{source}: {view} images are {images.dtype} {tuple(images.shape[1:])}, the "
+                f"checkpoint {policy.path} was trained on uint8 {size}"
+            )
+    if proprio.shape[1:] != policy.proprio_mean.shape:
+        raise UserError(
+            f"{source}: proprio has shape {proprio.shape[1:]}, the checkpoint {policy.path} "
+            f"expects {policy.proprio_mean.shape}"
+        )
+    frames = torch.from_numpy(np.stack([third_person, wrist], axis=1))
+    normed = torch.from_numpy(((proprio - policy.proprio_mean) / policy.proprio_std).astype("f4"))
+    out = []
+    with StateTap(policy.model) as tap:
+        for start in range(0, len(frames), BATCH):
+            end = start + BATCH
+            # The flow-matching noise only shapes the actions; Z_t does not depend on it.
+            policy.model.predict_chunk(
+                frames[start:end],
+                normed[start:end],
+                list(instructions[start:end]),
+                generator=torch.Generator().manual_seed(0),
+            )
+            assert tap.last is not None
+            out.append(tap.last.float().cpu().numpy())
+    return np.concatenate(out)
+
+
+def state_rms(states: np.ndarray) -> float:
+    """Root mean square over every element of a set of states: the noise scale of dose 1."""
+    return float(np.sqrt(np.mean(np.square(states, dtype=np.float64))))
+
+
+def noise_generator(seed: int) -> torch.Generator:
+    """The state-noise stream of one episode: a function of its seed only, and independent of
+    the policy's flow-matching stream (which is seeded by the plain seed)."""
+    digest = hashlib.blake2b(f"state-noise/{int(seed)}".encode(), digest_size=8).digest()
+    return torch.Generator().manual_seed(int.from_bytes(digest, "little") >> 1)
+
+
+class StateNoisePolicy:
+    """A checkpoint policy whose Z_t gets `dose * rms * N(0, 1)` added at every query.
+
+    The noise is drawn from a generator seeded by the episode seed, so every dose scales the same
+    normal draws (paired doses), and at dose 0 no hook perturbs anything: the policy is exactly
+    the unperturbed one. `last_state` is the (perturbed) state of the latest query [tokens, C].
+    """
+
+    needs_images = True
+
+    def __init__(self, policy: CheckpointPolicy, dose: float, rms: float) -> None:
+        if dose < 0 or not np.isfinite(dose) or rms < 0 or not np.isfinite(rms):
+            raise ValueError(f"dose and rms must be finite and >= 0, got {dose}, {rms}")
+        self.policy, self.dose, self.rms = policy, float(dose), float(rms)
+        self.name = f"{policy.name}+state_noise_{dose:g}"
+        self.last_state: np.ndarray | None = None
+        self._generator = noise_generator(0)
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        self.policy.reset(task, instruction, seed)
+        self._generator = noise_generator(seed)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        perturb = self._perturb if self.dose > 0 else None
+        with StateTap(self.policy.model, perturb) as tap:
+            chunk = self.policy.act(obs)
+        assert tap.last is not None
+        self.last_state = tap.last[0].float().cpu().numpy()
+        return chunk
+
+    def _perturb(self, z: torch.Tensor) -> torch.Tensor:
+        noise = torch.randn(z.shape, generator=self._generator, dtype=torch.float32)
+        return z + (self.dose * self.rms) * noise.to(device=z.device, dtype=z.dtype)
