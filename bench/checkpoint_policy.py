@@ -43,6 +43,10 @@ class CheckpointPolicy:
         self.model = ArpsPolicy(self.cfg, inference_only=True)
         self.model.load_state_dict(load_file(str(weights), device=device), strict=True)
         self.model.to(device).eval()
+        # The predictive state Z_t of the last query ([M, C]; ARPS only), for recordings.
+        self.last_state: np.ndarray | None = None
+        if self.cfg.interface == "arps":
+            self.model.interface.register_forward_hook(self._keep_state)
         norm = config["normalization"]
         self.low = np.asarray(norm["action_low"], np.float32)
         self.high = np.asarray(norm["action_high"], np.float32)
@@ -50,6 +54,9 @@ class CheckpointPolicy:
         self.proprio_std = np.asarray(norm["proprio_std"], np.float32)
         self.image_size = tuple(config["image_size"])
         self._generator = torch.Generator().manual_seed(0)
+
+    def _keep_state(self, module: torch.nn.Module, args: object, output: tuple) -> None:
+        self.last_state = output[0][0].detach().cpu().numpy().astype(np.float32)
 
     def reset(self, task: str, instruction: str, seed: int) -> None:
         """Seeds the flow-matching noise so that an episode is reproducible."""

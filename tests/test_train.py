@@ -136,6 +136,9 @@ def test_fit_writes_a_checkpoint_that_the_policy_loads_without_heads(
     assert np.all(chunk[:, 3] <= 0.5) and np.all(chunk[:, 3] >= -0.5)  # denormalised gripper
     policy.reset("PushCube-v1", item["instruction"], seed=3)
     np.testing.assert_array_equal(chunk, policy.act(obs))
+    # The predictive state of the last query is exposed for recordings: M tokens of state width.
+    assert policy.last_state is not None
+    assert policy.last_state.shape == (cfg.model.num_state_tokens, cfg.model.state_width)
     with pytest.raises(UserError, match="image"):
         policy.act(
             Observation(
