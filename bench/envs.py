@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from bench.policy import Observation
+from bench.robot import ROBOT_UID
 from bench.suite import Suite, Variant
 
 CAMERAS = {"third_person": "base_camera", "wrist": "hand_camera"}
@@ -59,7 +60,7 @@ class SuiteEnv:
         self._env = task_class(task)(
             obs_mode="state_dict",
             control_mode=spec.control_mode,
-            robot_uids="panda_wristcam",
+            robot_uids=ROBOT_UID,
             render_mode=None,
             sim_backend="cpu",
             render_backend="sapien_cpu",

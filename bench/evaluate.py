@@ -17,6 +17,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from bench.envs import SCENE_CATEGORIES
 from bench.errors import UserError
 from bench.policies import load_policy, policy_identity
 from bench.rollout import EpisodeOutcome, run_episode
@@ -32,8 +33,9 @@ def plan_episodes(
     tasks: Iterable[str] | None = None,
     clean_arm: bool = True,
 ) -> list[Job]:
-    """The episodes of an evaluation in a stable order: in-domain, then each perturbed variant
-    followed by its clean twin."""
+    """The episodes of an evaluation in a stable order that rebuilds scenes rarely: per task, the
+    in-domain episodes and the clean twins (all on the unperturbed scene), then the perturbed
+    variants: first those that keep the clean scene, then the others grouped by category."""
     cats = list(categories) if categories else [IN_DOMAIN, *suite.categories]
     for c in cats:
         if c != IN_DOMAIN and c not in CATEGORIES:
@@ -46,15 +48,14 @@ def plan_episodes(
             raise UserError(f"task {t!r} is not in suite {suite.path}")
     jobs: list[Job] = []
     for task in task_list:
+        perturbed = [v for c in cats if c != IN_DOMAIN for v in suite.variants(task, c)]
+        # Categories that keep the clean scene (robot, language, noise) first, then one scene each.
+        perturbed.sort(key=lambda v: v.category in SCENE_CATEGORIES)
         if IN_DOMAIN in cats:
             jobs += [(v, "perturbed") for v in suite.in_domain(task)]
-        for c in cats:
-            if c == IN_DOMAIN:
-                continue
-            for v in suite.variants(task, c):
-                jobs.append((v, "perturbed"))
-                if clean_arm:
-                    jobs.append((v, "clean"))
+        if clean_arm:
+            jobs += [(v, "clean") for v in perturbed]
+        jobs += [(v, "perturbed") for v in perturbed]
     return jobs
 
 

@@ -37,7 +37,10 @@ Event = tuple[str, str, Any]
 PROGRESS_INTERVAL_S = 0.5  # how often a worker samples its progress bars
 # Jobs' tqdm bars redraw into their log files rarely; their counts are still read every sample.
 QUIET_BARS = {"TQDM_MININTERVAL": "15"}
-THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+# LP_NUM_THREADS: Mesa lavapipe's rasteriser threads (one per core by default, which
+# oversubscribes the cores when several jobs render at once).
+THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+              "LP_NUM_THREADS")  # fmt: skip
 
 
 @dataclass(frozen=True)

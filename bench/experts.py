@@ -170,7 +170,7 @@ class ExpertPolicy:
 
 
 def expert_success(suite_path: str, seeds: int, tasks: list[str] | None = None) -> list[dict]:
-    """Runs each task's expert on `seeds` in-domain episodes; success rate and mean length."""
+    """Runs each task's expert on `seeds` in-domain episodes; success rate and lengths."""
     import time
 
     from bench.envs import SuiteEnv
@@ -195,6 +195,8 @@ def expert_success(suite_path: str, seeds: int, tasks: list[str] | None = None) 
                 "successes": wins,
                 "success_rate": wins / seeds,
                 "mean_steps": sum(o.steps for o in outcomes) / seeds,
+                # The longest success: how short a suite's `max_episode_steps` may be.
+                "max_steps_success": max((o.steps for o in outcomes if o.success), default=0),
                 "errors": sum(o.error is not None for o in outcomes),
                 "seconds_per_episode": (time.perf_counter() - start) / seeds,
             }

@@ -13,7 +13,7 @@ cameras:
 tasks:
   PickCube-v1:
     instruction: pick up the red cube and lift it to the green target
-    max_episode_steps: 50
+    max_episode_steps: 40
     control_mode: pd_ee_delta_pos
     language_bank:
       synonym:
@@ -33,7 +33,7 @@ tasks:
       - lift red cube
   PushCube-v1:
     instruction: push the red cube to the goal region
-    max_episode_steps: 50
+    max_episode_steps: 40
     control_mode: pd_ee_delta_pos
     language_bank:
       synonym:

@@ -25,6 +25,7 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.structs.pose import Pose
 
 from bench.perturb.textures import make_texture
+from bench.robot import ROBOT_UID, boxed_wristcam_agent
 
 # The manipulated object and the goal of each task, by attribute name.
 TASK_OBJECTS = {
@@ -66,6 +67,17 @@ def perturbable(task_cls: type, env_id: str) -> type:
             if self._params("background"):
                 apply_background(self, self._params("background"))
             self.distractors = build_distractors(self.scene, self._params("layout"))
+
+        def _load_agent(self, options: dict, *args: Any, **kwargs: Any) -> None:
+            # The wrist-camera Panda with a cheap-to-draw camera housing (bench.robot); the uid
+            # string is restored at once so ManiSkill's own uid checks see `panda_wristcam`.
+            uid = self.robot_uids
+            if uid == ROBOT_UID:
+                self.robot_uids = boxed_wristcam_agent()
+            try:
+                super()._load_agent(options, *args, **kwargs)
+            finally:
+                self.robot_uids = uid
 
         def _load_lighting(self, options: dict) -> None:
             params = self._params("light")
