@@ -40,9 +40,15 @@ def env_timings(suite_path: str, repeats: int = 20) -> list[dict[str, Any]]:
             steps.append(_timed(env.step, np.zeros(4, np.float32)))
             renders.append(_timed(env.render))
         env.close()
-        rows.append({"task": task, "make_s": make, "reset_ms": 1e3 * statistics.median(resets),
-                     "step_ms": 1e3 * statistics.median(steps),
-                     "render_ms": 1e3 * statistics.median(renders)})
+        rows.append(
+            {
+                "task": task,
+                "make_s": make,
+                "reset_ms": 1e3 * statistics.median(resets),
+                "step_ms": 1e3 * statistics.median(steps),
+                "render_ms": 1e3 * statistics.median(renders),
+            }
+        )
     return rows
 
 
@@ -65,7 +71,7 @@ class ReplayPolicy:
         self.plan, self.t = self.plans[seed], 0
 
     def act(self, obs: Observation) -> np.ndarray:
-        chunk = self.plan[self.t:self.t + self.chunk]
+        chunk = self.plan[self.t : self.t + self.chunk]
         self.t += len(chunk)
         return chunk if len(chunk) else np.zeros((1, 4), np.float32)
 
@@ -98,8 +104,11 @@ def render_on_demand(suite_path: str, task: str, episodes: int = 6, replan: int 
         for v in variants:
             o = run_episode(env, ReplayPolicy(plans, replan), v, replan=replan, observer=observer)
             wins += bool(o.success)
-        out[label] = {"episodes_per_hour": 3600 * len(variants) / (time.perf_counter() - t0),
-                      "successes": wins, "episodes": len(variants)}
+        out[label] = {
+            "episodes_per_hour": 3600 * len(variants) / (time.perf_counter() - t0),
+            "successes": wins,
+            "episodes": len(variants),
+        }
     env.close()
     out["ratio"] = out["on_demand"]["episodes_per_hour"] / out["every_step"]["episodes_per_hour"]
     return out
@@ -120,78 +129,120 @@ def _expert_plan(env: Any, v: Variant, expert: Any) -> np.ndarray:
     return np.stack(actions)
 
 
-def harness_overhead(suite_path: str, categories: tuple[str, ...] = ("in_domain",),
-                     replan: int = 8) -> dict:
-    """`evaluate()` (plan, rollouts, store writes, eval_info) vs a bare loop doing the same env
-    steps, renders and policy calls on the same episodes; both build their scenes, after one
-    warm-up render has compiled the shaders."""
+def harness_overhead(
+    suite_path: str, categories: tuple[str, ...] | None = None, replan: int = 8, repeats: int = 2
+) -> dict:
+    """`evaluate()` (plan, policy loading, rollouts, store writes, eval_info) vs a bare loop
+    doing the same resets, steps, renders and policy calls on the same episodes in the same
+    order. Each side builds its own scenes; they alternate `repeats` times after one warm-up
+    render has compiled the shaders, and the fastest run of each side is compared."""
     from bench.envs import EnvPool
     from bench.evaluate import evaluate, plan_episodes
     from bench.policies import RandomPolicy
 
     suite = load_suite(suite_path)
-    variants = [v for v, _ in plan_episodes(suite, categories, clean_arm=False)]
+    cats = list(categories) if categories else None
+    variants = [v for v, _ in plan_episodes(suite, cats, clean_arm=False)]
     warm = EnvPool(suite)
     warm.get(variants[0].task).reset(variants[0])
     warm.get(variants[0].task).render()
     warm.close()
-    t0 = time.perf_counter()
-    pool = EnvPool(suite)
-    _bare_loop(pool, variants, RandomPolicy(needs_images=True), replan)
-    pool.close()
-    bare = time.perf_counter() - t0
-    tmp = Path(tempfile.mkdtemp())
-    try:
+    bare, harness = [], []
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        evaluate(suite_path, "random:images", tmp, "bench", {"axis": "bench"},
-                 categories=list(categories), workers=1, clean_arm=False, progress=False,
-                 replan=replan)
-        harness = time.perf_counter() - t0
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return {"bare_s": bare, "harness_s": harness, "overhead": harness / bare - 1.0,
-            "episodes": len(variants)}
+        pool = EnvPool(suite)
+        _bare_loop(pool, variants, RandomPolicy(needs_images=True), replan)
+        pool.close()
+        bare.append(time.perf_counter() - t0)
+        tmp = Path(tempfile.mkdtemp())
+        try:
+            t0 = time.perf_counter()
+            evaluate(
+                suite_path,
+                "random:images",
+                tmp,
+                "bench",
+                {"axis": "bench"},
+                categories=cats,
+                workers=1,
+                clean_arm=False,
+                progress=False,
+                replan=replan,
+            )
+            harness.append(time.perf_counter() - t0)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return {
+        "bare_s": min(bare),
+        "harness_s": min(harness),
+        "overhead": min(harness) / min(bare) - 1.0,
+        "episodes": len(variants),
+        "bare_runs": bare,
+        "harness_runs": harness,
+    }
 
 
-def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> float:
-    import torch
-
-    t0 = time.perf_counter()
+def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> None:
+    """The rollouts of an evaluation with nothing around them: reset, render, act, step."""
     for v in variants:
         env = pool.get(v.task)
-        base = env.base
-        base.perturbation = {}
-        base.reset(seed=v.seed)
-        policy.reset(v.task, "", v.seed)
+        env.reset(v)
+        policy.reset(v.task, v.instruction or env.spec.instruction, v.seed)
         steps, success = 0, False
         while steps < env.max_steps and not success:
-            images = env.render()
-            chunk = policy.act(Observation(images, env.proprio(), "", {}))
+            chunk = policy.act(Observation(env.render(), env.proprio(), "", {}))
             for a in chunk[:replan]:
-                _, _, _, _, info = base.step(torch.as_tensor(a[None]))
+                success = env.step(a).success
                 steps += 1
-                success = bool(info["success"][0])
                 if success or steps >= env.max_steps:
                     break
-    return time.perf_counter() - t0
 
 
-def worker_scaling(suite_path: str, task: str, episodes: int = 12) -> dict:
-    """Episodes/hour of `evaluate` with 1 and 2 persistent worker processes."""
+def worker_scaling(
+    suite_path: str, task: str | None = None, categories: tuple[str, ...] | None = None
+) -> dict:
+    """Episodes/hour of `evaluate` with 1 and 2 persistent worker processes, end to end (worker
+    start-up included) and steady (from the moment every worker has finished its first episode:
+    what a long evaluation runs at)."""
     from bench.evaluate import evaluate
     from bench.store import Store
 
-    out = {}
+    out: dict[Any, Any] = {}
     for workers in (1, 2):
         tmp = Path(tempfile.mkdtemp())
         try:
             t0 = time.perf_counter()
-            evaluate(suite_path, "random:images", tmp, f"w{workers}", {"axis": "bench"},
-                     tasks=[task], workers=workers, progress=False, clean_arm=True)
-            n = len(Store(tmp).episodes_df())
-            out[workers] = {"episodes": n,
-                            "episodes_per_hour": 3600 * n / (time.perf_counter() - t0)}
+            evaluate(
+                suite_path,
+                "random:images",
+                tmp,
+                f"w{workers}",
+                {"axis": "bench"},
+                tasks=[task] if task else None,
+                categories=list(categories) if categories else None,
+                workers=workers,
+                progress=False,
+                clean_arm=True,
+            )
+            wall = time.perf_counter() - t0
+            done = Store(tmp).episodes_df()["created_at"]
+            out[workers] = {
+                "episodes": len(done),
+                "episodes_per_hour": 3600 * len(done) / wall,
+                "steady_per_hour": _steady_rate(done, workers),
+            }
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     out["speedup"] = out[2]["episodes_per_hour"] / out[1]["episodes_per_hour"]
+    out["steady_speedup"] = out[2]["steady_per_hour"] / out[1]["steady_per_hour"]
     return out
+
+
+def _steady_rate(created_at: Any, workers: int) -> float:
+    """Episodes/hour between the `workers`-th finished episode and the last one."""
+    import pandas as pd
+
+    t = sorted(pd.to_datetime(created_at).astype("int64") / 1e9)
+    if len(t) <= workers:
+        return float("nan")
+    return 3600 * (len(t) - workers) / max(1e-9, t[-1] - t[workers - 1])

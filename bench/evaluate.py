@@ -9,6 +9,7 @@ recorded; none is lost and none is duplicated.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -62,7 +63,11 @@ def plan_episodes(
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(suite_path: str, policy_spec: str, threads: int = 1) -> None:
+def _init_worker(
+    suite_path: str, policy_spec: str, threads: int = 1, render_threads: int | None = None
+) -> None:
+    if render_threads is not None:  # before the first scene creates the renderer
+        os.environ.setdefault("LP_NUM_THREADS", str(render_threads))
     import torch
 
     from bench.envs import EnvPool
@@ -170,8 +175,11 @@ def _execute_pool(
     suite: Suite, policy_spec: str, todo: list[Job], workers: int, replan: int, record: Any
 ) -> None:
     ctx = get_context("spawn")
+    # Mesa lavapipe starts a rasteriser thread per core in every worker; share the cores instead.
+    render_threads = max(1, (os.cpu_count() or 1) // workers)
+    init_args = (str(suite.path), policy_spec, 1, render_threads)
     with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=(str(suite.path), policy_spec)
+        workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
     ) as pool:
         queue = list(todo)
         inflight = set()

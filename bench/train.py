@@ -23,6 +23,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -41,7 +42,7 @@ ADAM_BETAS = (0.9, 0.95)
 CHECKPOINT_FORMAT = "arps-bench-checkpoint/1"
 LAYER_NAMES = ("first", "mid", "last")
 # Fields that change how a run is carried out but not what it computes; left out of the hash.
-NON_SEMANTIC = ("threads", "ckpt_every", "log_every", "profile")
+NON_SEMANTIC = ("threads", "ckpt_every", "log_every", "snapshot_every", "profile")
 
 
 @dataclass
@@ -70,6 +71,9 @@ class TrainConfig:
     """Steps between resumable checkpoints."""
     log_every: int = 10
     """Steps between metrics lines and progress-bar updates."""
+    snapshot_every: int = 0
+    """Steps between inference snapshots kept in `snapshots/step_NNNNNN/` (each one a checkpoint
+    that `eval --policy` accepts: the points of a learning curve); 0 keeps none."""
     profile: str = "quick"
     """Name of the profile this was resolved from (a record only)."""
 
@@ -95,6 +99,14 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ModelConfigError(name, f"expected a positive int, got {value!r}")
+        if (
+            isinstance(self.snapshot_every, bool)
+            or not isinstance(self.snapshot_every, int)
+            or (self.snapshot_every < 0)
+        ):
+            raise ModelConfigError(
+                "snapshot_every", f"expected an int >= 0, got {self.snapshot_every!r}"
+            )
         if not self.lr > 0:
             raise ModelConfigError("lr", f"expected > 0, got {self.lr}")
         if not 0 <= self.warmup_frac < 1:
@@ -307,6 +319,8 @@ def fit(
             window, t_window = [], now
         if done % cfg.ckpt_every == 0 or done == cfg.steps:
             trainer.save_state(out_dir / "train_state.safetensors", done)
+        if cfg.snapshot_every and done % cfg.snapshot_every == 0:
+            _save_snapshot(trainer, out_dir, done)
         if bar is not None:
             bar.update(1)
         if on_step is not None:
@@ -576,6 +590,15 @@ def _generator(seed: int, stream: str, index: int) -> torch.Generator:
     """An independent random stream per (seed, purpose, step or epoch)."""
     digest = hashlib.blake2b(f"{seed}/{stream}/{index}".encode(), digest_size=8).digest()
     return torch.Generator().manual_seed(int.from_bytes(digest, "little") >> 1)
+
+
+def _save_snapshot(trainer: Trainer, out_dir: Path, step: int) -> Path:
+    """An inference checkpoint of the weights at `step` beside the run's own config."""
+    snap = out_dir / "snapshots" / f"step_{step:06d}"
+    snap.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(out_dir / "config.json", snap / "config.json")
+    _save_atomic(trainer.model.inference_state_dict(), snap / "model.safetensors", {})
+    return snap
 
 
 def _save_atomic(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str, str]) -> None:

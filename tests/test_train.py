@@ -161,6 +161,26 @@ def test_a_finished_run_is_returned_at_once_and_another_config_is_refused(
         fit(tiny_cfg(steps=3), windows, out, NORMALIZATION, progress=False)
 
 
+def test_snapshots_are_loadable_checkpoints_of_their_step(
+    tmp_path: Path, windows: SyntheticWindows
+) -> None:
+    cfg = tiny_cfg(snapshot_every=3)
+    assert cfg.hash() == tiny_cfg().hash()  # how often to snapshot does not change the run
+    out = fit(cfg, windows, tmp_path / "ck", NORMALIZATION, progress=False)
+    snaps = sorted((out / "snapshots").iterdir())
+    assert [p.name for p in snaps] == ["step_000003", "step_000006"]
+    final, last = (
+        load_file(str(out / "model.safetensors")),
+        load_file(str(snaps[-1] / "model.safetensors")),
+    )
+    assert final.keys() == last.keys() and all(torch.equal(final[k], last[k]) for k in final)
+    early = load_file(str(snaps[0] / "model.safetensors"))
+    assert any(not torch.equal(early[k], final[k]) for k in final)
+    assert CheckpointPolicy(snaps[0]).needs_images
+    with pytest.raises(ConfigError, match="snapshot_every"):
+        tiny_cfg(snapshot_every=-1)
+
+
 class Killed(Exception):
     pass
 

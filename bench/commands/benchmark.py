@@ -75,9 +75,11 @@ def _suite_arguments(parser: argparse.ArgumentParser) -> None:
 def _env_run(args: argparse.Namespace) -> list[str]:
     from bench.benchmarks_sim import env_timings
 
-    return [f"env {r['task']}: make {r['make_s']:.2f} s, reset {r['reset_ms']:.1f} ms, "
-            f"step {r['step_ms']:.2f} ms, render (2 cameras) {r['render_ms']:.1f} ms"
-            for r in env_timings(args.suite)]
+    return [
+        f"env {r['task']}: make {r['make_s']:.2f} s, reset {r['reset_ms']:.1f} ms, "
+        f"step {r['step_ms']:.2f} ms, render (2 cameras) {r['render_ms']:.1f} ms"
+        for r in env_timings(args.suite)
+    ]
 
 
 def _render_run(args: argparse.Namespace) -> list[str]:
@@ -86,11 +88,13 @@ def _render_run(args: argparse.Namespace) -> list[str]:
     r = render_on_demand(args.suite, args.task)
     a, b = r["on_demand"], r["every_step"]
     verdict = "meets" if r["ratio"] >= RENDER_BAR else "BELOW"
-    return [f"render: on demand {a['episodes_per_hour']:.0f} ep/h "
-            f"({a['successes']}/{a['episodes']} successes), every step "
-            f"{b['episodes_per_hour']:.0f} ep/h ({b['successes']}/{b['episodes']})",
-            f"render: ratio {r['ratio']:.2f}x ({verdict} the {RENDER_BAR:.0f}x bar; expert "
-            "replayed in chunks of 8)"]
+    return [
+        f"render: on demand {a['episodes_per_hour']:.0f} ep/h "
+        f"({a['successes']}/{a['episodes']} successes), every step "
+        f"{b['episodes_per_hour']:.0f} ep/h ({b['successes']}/{b['episodes']})",
+        f"render: ratio {r['ratio']:.2f}x ({verdict} the {RENDER_BAR:.0f}x bar; expert "
+        "replayed in chunks of 8)",
+    ]
 
 
 def _harness_run(args: argparse.Namespace) -> list[str]:
@@ -98,19 +102,34 @@ def _harness_run(args: argparse.Namespace) -> list[str]:
 
     r = harness_overhead(args.suite)
     verdict = "within" if r["overhead"] <= HARNESS_BAR else "OVER"
-    return [f"harness: {r['episodes']} episodes, bare loop {r['bare_s']:.1f} s, evaluate() "
-            f"{r['harness_s']:.1f} s: overhead {100 * r['overhead']:+.1f} % ({verdict} the "
-            f"{100 * HARNESS_BAR:.0f} % bar)"]
+    runs = lambda xs: ", ".join(f"{x:.1f}" for x in xs)  # noqa: E731
+    return [
+        f"harness: {r['episodes']} episodes (in-domain and every category), bare loop "
+        f"{r['bare_s']:.1f} s (runs {runs(r['bare_runs'])}), evaluate() {r['harness_s']:.1f} s "
+        f"(runs {runs(r['harness_runs'])}): overhead {100 * r['overhead']:+.1f} % "
+        f"({verdict} the {100 * HARNESS_BAR:.0f} % bar)"
+    ]
+
+
+def _workers_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", default="suites/quick.yaml", help="suite YAML file")
+    parser.add_argument("--task", default=None, help="one task only (default: every task)")
 
 
 def _workers_run(args: argparse.Namespace) -> list[str]:
     from bench.benchmarks_sim import worker_scaling
 
     r = worker_scaling(args.suite, args.task)
-    verdict = "meets" if r["speedup"] >= WORKERS_BAR else "BELOW"
-    return [f"workers: 1 worker {r[1]['episodes_per_hour']:.0f} ep/h, 2 workers "
-            f"{r[2]['episodes_per_hour']:.0f} ep/h ({r[1]['episodes']} episodes): "
-            f"{r['speedup']:.2f}x ({verdict} the {WORKERS_BAR}x bar)"]
+    verdict = "meets" if r["steady_speedup"] >= WORKERS_BAR else "BELOW"
+    one, two = r[1], r[2]
+    return [
+        f"workers: {one['episodes']} episodes; end to end (start-up included) 1 worker "
+        f"{one['episodes_per_hour']:.0f} ep/h, 2 workers {two['episodes_per_hour']:.0f} ep/h "
+        f"= {r['speedup']:.2f}x",
+        f"workers: steady (every worker warm) 1 worker {one['steady_per_hour']:.0f} ep/h, "
+        f"2 workers {two['steady_per_hour']:.0f} ep/h = {r['steady_speedup']:.2f}x "
+        f"({verdict} the {WORKERS_BAR}x bar)",
+    ]
 
 
 BENCHMARKS: list[Benchmark] = [
@@ -121,12 +140,24 @@ BENCHMARKS: list[Benchmark] = [
         _table_run,
     ),
     Benchmark("env", "make / reset / step / render times per task", _suite_arguments, _env_run),
-    Benchmark("render", f"render on demand vs every step (bar: >= {RENDER_BAR:.0f}x episodes/h)",
-              _suite_arguments, _render_run),
-    Benchmark("harness", f"evaluation vs a bare loop (bar: <= {100 * HARNESS_BAR:.0f} % slower)",
-              _suite_arguments, _harness_run),
-    Benchmark("workers", f"2 workers vs 1 (bar: >= {WORKERS_BAR}x episodes/h)",
-              _suite_arguments, _workers_run),
+    Benchmark(
+        "render",
+        f"render on demand vs every step (bar: >= {RENDER_BAR:.0f}x episodes/h)",
+        _suite_arguments,
+        _render_run,
+    ),
+    Benchmark(
+        "harness",
+        f"evaluation vs a bare loop (bar: <= {100 * HARNESS_BAR:.0f} % slower)",
+        _suite_arguments,
+        _harness_run,
+    ),
+    Benchmark(
+        "workers",
+        f"2 workers vs 1 (bar: >= {WORKERS_BAR}x episodes/h)",
+        _workers_arguments,
+        _workers_run,
+    ),
 ]
 
 

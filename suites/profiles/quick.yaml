@@ -1,5 +1,5 @@
 # quick: minutes on one core. Used by the tests and as the embedded default of the ablation grid,
-# which trains ~16 of these in a shared 30-minute budget alongside evaluation.
+# which trains 17 of these (2 at a time) in a shared 30-minute budget alongside evaluation.
 description: Tiny ARPS policy (width 32, 4 video layers, l = 2) trained for a few hundred steps.
 model:
   width: 32
@@ -16,7 +16,7 @@ model:
   action_layers: 3
   text_dim: 128
 train:
-  steps: 240
+  steps: 160
   batch_size: 16
   lr: 1.0e-3
   threads: 1
