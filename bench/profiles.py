@@ -24,6 +24,7 @@ TRAIN_FIELDS = (
     "threads",
     "ckpt_every",
     "log_every",
+    "snapshot_every",
 )
 
 
