@@ -4,6 +4,7 @@
 - render: render on demand vs rendering every step (scripted expert replayed in chunks of 8).
 - harness: an evaluation through the store vs a bare loop of the same steps, renders and calls.
 - workers: episodes/hour of the evaluation with 1 and 2 worker processes.
+- collect: demos/minute per task with 1 and 2 collection workers, and MB per 100 demos.
 """
 
 from __future__ import annotations
@@ -137,7 +138,7 @@ def harness_overhead(
     order. Each side builds its own scenes; they alternate `repeats` times after one warm-up
     render has compiled the shaders, and the fastest run of each side is compared."""
     from bench.envs import EnvPool
-    from bench.evaluate import evaluate, plan_episodes
+    from bench.evaluate import evaluate, plan_episodes, release_scenes
     from bench.policies import RandomPolicy
 
     suite = load_suite(suite_path)
@@ -155,6 +156,7 @@ def harness_overhead(
         pool.close()
         bare.append(time.perf_counter() - t0)
         tmp = Path(tempfile.mkdtemp())
+        release_scenes()  # evaluate() builds its scenes, as the bare loop does
         try:
             t0 = time.perf_counter()
             evaluate(
@@ -204,12 +206,13 @@ def worker_scaling(
     """Episodes/hour of `evaluate` with 1 and 2 persistent worker processes, end to end (worker
     start-up included) and steady (from the moment every worker has finished its first episode:
     what a long evaluation runs at)."""
-    from bench.evaluate import evaluate
+    from bench.evaluate import evaluate, release_scenes
     from bench.store import Store
 
     out: dict[Any, Any] = {}
     for workers in (1, 2):
         tmp = Path(tempfile.mkdtemp())
+        release_scenes()  # both arms build their scenes
         try:
             t0 = time.perf_counter()
             evaluate(
@@ -246,3 +249,30 @@ def _steady_rate(created_at: Any, workers: int) -> float:
     if len(t) <= workers:
         return float("nan")
     return 3600 * (len(t) - workers) / max(1e-9, t[-1] - t[workers - 1])
+
+
+def collection_rates(
+    suite_path: str, tasks: list[str] | None = None, episodes: int = 10
+) -> list[dict[str, Any]]:
+    """Demos per minute per task with 1 and 2 worker processes (start-up included), and the
+    bytes on disk per 100 demos at the suite's resolution."""
+    from bench.data import collect
+
+    suite = load_suite(suite_path)
+    rows = []
+    for task in tasks or list(suite.tasks):
+        row: dict[str, Any] = {"task": task, "episodes": episodes}
+        for workers in (1, 2):
+            tmp = Path(tempfile.mkdtemp())
+            try:
+                report = collect(
+                    suite_path, episodes, tmp, workers=workers, tasks=[task], progress=False
+                )
+                row[f"demos_per_min_{workers}"] = 60 * episodes / report.seconds
+                row[f"failures_{workers}"] = report.failed.get(task, 0)
+                size = sum(p.stat().st_size for p in (tmp / task).glob("ep_*.h5"))
+                row["mb_per_100"] = size / episodes * 100 / 1e6
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+        rows.append(row)
+    return rows

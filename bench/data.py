@@ -92,7 +92,9 @@ class _Recorder:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(suite_path: str) -> None:
+def _init_worker(suite_path: str, render_threads: int | None = None) -> None:
+    if render_threads is not None:  # before the first scene creates the renderer
+        os.environ.setdefault("LP_NUM_THREADS", str(render_threads))
     import torch
 
     from bench.envs import EnvPool
@@ -230,8 +232,10 @@ def _run_collection(
         bar.close()
         return
     ctx = get_context("spawn")
+    # Mesa lavapipe starts a rasteriser thread per core in every worker; share the cores instead.
+    init_args = (str(suite.path), max(1, (os.cpu_count() or 1) // workers))
     with ProcessPoolExecutor(
-        max(1, workers), mp_context=ctx, initializer=_init_worker, initargs=(str(suite.path),)
+        workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
     ) as pool:
         inflight: set[Future] = set()
         pending = {t: 0 for t in todo}

@@ -74,7 +74,21 @@ def _init_worker(
 
     torch.set_num_threads(threads)
     suite = load_suite(suite_path)
-    _WORKER.update(suite=suite, pool=EnvPool(suite), policy=load_policy(policy_spec))
+    # The scenes of the same suite file are kept for the next evaluation in this process (a warm
+    # orchestrator worker): building them and compiling the shaders costs ~15 s on a CPU.
+    key = (str(Path(suite_path).resolve()), suite.raw_hash)
+    if _WORKER.get("pool_key") != key:
+        if "pool" in _WORKER:
+            _WORKER["pool"].close()
+        _WORKER.update(pool=EnvPool(suite), pool_key=key)
+    _WORKER.update(suite=suite, policy=load_policy(policy_spec))
+
+
+def release_scenes() -> None:
+    """Closes the scenes this process keeps between evaluations."""
+    if "pool" in _WORKER:
+        _WORKER["pool"].close()
+    _WORKER.clear()
 
 
 def _run_job(variant_id: str, arm: str, replan: int) -> EpisodeOutcome:

@@ -5,10 +5,13 @@ limits torch/OpenMP threads, forwards the job's own tqdm bars as progress events
 and reports `done` (with the result the ledger records) or `failed`. Events are plain tuples
 `(kind, key, payload)` with kind `progress`, `done` or `failed`.
 
-The local executor starts one fresh Python process per job (no state leaks between jobs, and a
-crash in one job cannot break the others). Each worker leads its own process group and watches
-its parent: if the orchestrator dies, even by kill -9, the worker kills its group (itself and
-any rollout processes it started), so a rerun never races a leftover.
+The local executor runs each job in a worker process of its own, so a crash in one job cannot
+break the others. Collection, teacher and training jobs get a fresh process each (no state leaks
+between them). Evaluation jobs reuse a warm worker: a process that has already imported the
+simulator, built the suite's scenes and compiled the renderer's shaders (about 20 s on a CPU)
+takes the next evaluation; a worker whose job failed is not reused. Each worker leads its own
+process group and watches its parent: if the orchestrator dies, even by kill -9, the worker kills
+its group (itself and any rollout processes it started), so a rerun never races a leftover.
 """
 
 from __future__ import annotations
@@ -144,7 +147,10 @@ def failure_text(err: BaseException) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Local executor: one worker process per job (`python -m bench.executors FD PARENT_PID`).
+# Local executor: worker processes (`python -m bench.executors FD PARENT_PID`) that take jobs,
+# pickled on stdin one after another, and report events as JSON lines on FD.
+
+WARM_KINDS = frozenset({"eval"})  # job kinds whose workers stay up for the next job of the kind
 
 
 def _watch_parent(parent: int) -> None:
@@ -163,10 +169,9 @@ def _event_json(event: Event) -> str:
 
 
 def _worker_main(event_fd: int, parent: int) -> int:
-    """Entry of a local worker: (job, backend, threads, log) pickled on stdin, events as JSON
-    lines on `event_fd`; `parent` is the orchestrator's pid."""
+    """Entry of a local worker: runs the (job, backend, threads, log) tuples pickled on stdin
+    until stdin closes or a job fails; `parent` is the orchestrator's pid."""
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-    job, backend, threads, log_path = pickle.load(sys.stdin.buffer)
     channel = os.fdopen(event_fd, "w", buffering=1)
     lock = threading.Lock()
 
@@ -174,40 +179,87 @@ def _worker_main(event_fd: int, parent: int) -> int:
         with lock:
             channel.write(_event_json(event))
 
-    try:
-        result = _work(job, backend, send, threads, Path(log_path))
-    except BaseException as err:  # noqa: BLE001 - every failure is reported, not raised
-        send(("failed", job.key, failure_text(err)))
-        return 1
-    send(("done", job.key, result))
-    return 0
+    while True:
+        try:
+            job, backend, threads, log_path = pickle.load(sys.stdin.buffer)
+        except EOFError:
+            return 0
+        try:
+            result = _work(job, backend, send, threads, Path(log_path))
+        except BaseException as err:  # noqa: BLE001 - every failure is reported, not raised
+            send(("failed", job.key, failure_text(err)))
+            return 1  # a failed job may leave the process in a bad state: never reuse it
+        send(("done", job.key, result))
 
 
 @dataclass
 class _Worker:
     proc: subprocess.Popen
     fd: int
+    kind: str
+    """The kind of job it runs (warm workers only take jobs of their kind)."""
+    job: str | None = None
+    """Key of the job it runs now; None while a warm worker waits for its next job."""
     buffer: bytes = b""
-    reported: bool = False
+    reusable: bool = True
+    """False once a job of it failed: the worker exits then and takes no further job."""
 
 
 class LocalExecutor:
-    """Runs up to `parallel` jobs at a time, each in its own worker process."""
+    """Runs up to `parallel` jobs at a time, each in a worker process (see the module doc)."""
 
     def __init__(self, backend: Backend, parallel: int, threads: int) -> None:
         self.backend, self.capacity, self.threads = backend, max(1, parallel), threads
-        self._workers: dict[str, _Worker] = {}
+        self._workers: dict[int, _Worker] = {}  # by event fd
         self._selector = selectors.DefaultSelector()
         # Workers import what this process imports (a backend defined outside the package too).
         path = os.pathsep.join(p for p in sys.path if p and Path(p).is_dir())
         self._env = {**os.environ, "PYTHONPATH": path, **QUIET_BARS,
                      **dict.fromkeys(THREAD_ENV, str(threads))}  # fmt: skip
 
+    def _busy(self) -> list[_Worker]:
+        return [w for w in self._workers.values() if w.job is not None]
+
     def free_slots(self) -> int:
-        return self.capacity - len(self._workers)
+        return self.capacity - len(self._busy())
 
     def submit(self, job: Job, log_path: Path) -> None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
+        message = pickle.dumps((job, self.backend, self.threads, str(log_path)))
+        worker = self._idle_worker(job.kind)
+        if worker is not None:
+            try:
+                self._send(worker, message)
+            except (BrokenPipeError, OSError):  # it died while idle: a fresh one takes the job
+                self._reap(worker)
+                worker = None
+        if worker is None:
+            worker = self._start_worker(job.kind, log_path)
+            self._send(worker, message)
+        worker.job = job.key
+        if job.kind not in WARM_KINDS:
+            worker.proc.stdin.close()  # one job, then the worker exits
+        self._retire_idle()
+
+    @staticmethod
+    def _send(worker: _Worker, message: bytes) -> None:
+        assert worker.proc.stdin is not None
+        worker.proc.stdin.write(message)
+        worker.proc.stdin.flush()
+
+    def _idle_worker(self, kind: str) -> _Worker | None:
+        for w in self._workers.values():
+            if w.job is None and w.reusable and w.kind == kind and w.proc.poll() is None:
+                return w
+        return None
+
+    def _retire_idle(self) -> None:
+        """Keeps at most `capacity` idle warm workers (they hold memory, not CPU), the newest."""
+        idle = [w for w in self._workers.values() if w.job is None and w.reusable]
+        for w in idle[: max(0, len(idle) - self.capacity)]:
+            self._stop(w)
+
+    def _start_worker(self, kind: str, log_path: Path) -> _Worker:
         read_fd, write_fd = os.pipe()
         with open(log_path, "ab") as log:
             proc = subprocess.Popen(
@@ -216,41 +268,58 @@ class LocalExecutor:
                 env=self._env, start_new_session=True,  # its own group: see _watch_parent
             )  # fmt: skip
         os.close(write_fd)
-        assert proc.stdin is not None
-        proc.stdin.write(pickle.dumps((job, self.backend, self.threads, str(log_path))))
-        proc.stdin.close()
-        self._workers[job.key] = _Worker(proc, read_fd)
-        self._selector.register(read_fd, selectors.EVENT_READ, job.key)
+        worker = _Worker(proc, read_fd, kind)
+        self._workers[read_fd] = worker
+        self._selector.register(read_fd, selectors.EVENT_READ, read_fd)
+        return worker
 
     def poll(self, timeout: float) -> list[Event]:
-        if not self._workers:
+        if not self._busy():
             time.sleep(timeout)
             return []
         events: list[Event] = []
         for selected, _ in self._selector.select(timeout):
-            key = selected.data
-            worker = self._workers[key]
+            worker = self._workers[selected.data]
             chunk = os.read(worker.fd, 1 << 16)
             lines = (worker.buffer + chunk).split(b"\n")
             worker.buffer = lines.pop()
             for line in lines:
-                events.append(_parse_event(line, key))
-                worker.reported |= events[-1][0] != "progress"
+                if worker.job is None:
+                    continue  # nothing is expected from an idle worker
+                event = _parse_event(line, worker.job)
+                events.append(event)
+                if event[0] != "progress":
+                    worker.job = None  # reported: the worker is idle (or about to exit)
+                    worker.reusable &= event[0] == "done" and worker.kind in WARM_KINDS
             if not chunk:  # end of file: the worker has exited (or closed the channel)
-                events += self._reap(key)
+                events += self._reap(worker)
         return events
 
-    def _reap(self, key: str) -> list[Event]:
-        worker = self._workers.pop(key)
+    def _reap(self, worker: _Worker) -> list[Event]:
+        self._workers.pop(worker.fd)
         self._selector.unregister(worker.fd)
         os.close(worker.fd)
+        if worker.proc.stdin is not None and not worker.proc.stdin.closed:
+            with contextlib.suppress(BrokenPipeError):
+                worker.proc.stdin.close()
         code = worker.proc.wait()
-        if worker.reported:
+        if worker.job is None:
             return []
-        return [("failed", key, f"worker died ({_exit_text(code)})")]
+        return [("failed", worker.job, f"worker died ({_exit_text(code)})")]
+
+    def _stop(self, worker: _Worker) -> None:
+        """Ends an idle warm worker: closing its stdin makes it exit."""
+        with contextlib.suppress(BrokenPipeError):
+            if worker.proc.stdin is not None and not worker.proc.stdin.closed:
+                worker.proc.stdin.close()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            worker.proc.wait(10)
+        if worker.proc.poll() is None:
+            _signal_job(worker.proc.pid, signal.SIGKILL)
+        self._reap(worker)
 
     def cancel(self) -> None:
-        """Stops every running job (its whole process group): SIGTERM, then SIGKILL."""
+        """Stops every worker (its whole process group): SIGTERM, then SIGKILL."""
         for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             for worker in self._workers.values():
                 if worker.proc.poll() is None:
@@ -259,10 +328,13 @@ class LocalExecutor:
             for worker in self._workers.values():
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     worker.proc.wait(max(0.0, deadline - time.time()))
-        for key in list(self._workers):
-            self._reap(key)
+        for worker in list(self._workers.values()):
+            self._reap(worker)
 
     def close(self) -> None:
+        """Lets idle warm workers exit, then stops whatever still runs."""
+        for worker in [w for w in self._workers.values() if w.job is None]:
+            self._stop(worker)
         self.cancel()
         self._selector.close()
 

@@ -223,6 +223,27 @@ def test_a_failed_job_skips_its_dependents_and_nothing_else(tmp_path: Path) -> N
     ]  # fmt: skip
 
 
+def test_evaluations_reuse_warm_workers_and_other_jobs_get_fresh_ones(tmp_path: Path) -> None:
+    grid = write_grid(tmp_path)
+    b = backend(tmp_path, fail=("eval/states_16/s0",))
+    summary = run(args(tmp_path, grid, jobs=2), backend=b, out=io.StringIO())
+    states = {summary.graph.jobs[k].slot: s for k, s in summary.states.items()}
+    assert states.pop("eval/states_16/s0") == "failed"
+    assert set(states.values()) == {"done"}
+    log = read_log(tmp_path / "exec.log")
+    pids = [name.rsplit(" ", 1) for event, name in log if event == "pid"]
+    evals = [(slot, int(pid)) for slot, pid in pids if slot.startswith("eval/")]
+    others = [int(pid) for slot, pid in pids if not slot.startswith("eval/")]
+    eval_pids = [pid for _, pid in evals]
+    assert len(evals) == 5 and len(set(eval_pids)) < len(evals)  # some worker ran two or more
+    assert len(set(others)) == len(others)  # one process per collect / teacher / cache / train
+    assert not set(others) & set(eval_pids)
+    failed_pid = dict(evals)["eval/states_16/s0"]
+    after = [slot for slot, pid in evals[[s for s, _ in evals].index("eval/states_16/s0") + 1 :]
+             if pid == failed_pid]  # fmt: skip
+    assert after == []  # the worker of a failed job took no further job
+
+
 def test_manifest_keeps_the_rows_of_earlier_partial_runs(tmp_path: Path) -> None:
     grid = write_grid(tmp_path)
     b = backend(tmp_path)
@@ -348,7 +369,12 @@ def _wait_for_an_evaluation(proc: subprocess.Popen, log_path: Path) -> None:
     while time.time() < deadline:
         log = read_log(log_path)
         finished = [n for e, n in log if e == "finish"]
-        if any(n.startswith("train") for n in finished) and log[-1][0] == "episode":
+        started = [i for i, (e, n) in enumerate(log) if e == "start" and n.startswith("eval")]
+        # Early in an evaluation (at most 2 of its 8 episodes), so it cannot finish in the half
+        # second its worker may outlive the orchestrator.
+        since = log[started[-1] :] if started else []
+        early = 1 <= sum(e == "episode" for e, _ in since) <= 2
+        if any(n.startswith("train") for n in finished) and early and log[-1][0] == "episode":
             return
         assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
         time.sleep(0.05)

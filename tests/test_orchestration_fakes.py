@@ -94,6 +94,7 @@ class FakeBackend(HarnessBackend):
 
     def run(self, job: Job) -> dict[str, Any]:
         self._note(f"start {job.slot}")
+        self._note(f"pid {job.slot} {os.getpid()}")
         if job.slot in self.fail:
             raise RuntimeError(f"injected failure in {job.slot}")
         if job.slot in self.crash:

@@ -49,7 +49,7 @@ def windows() -> SyntheticWindows:
 
 
 def test_profiles_resolve_and_refuse_bad_keys_naming_them(tmp_path: Path) -> None:
-    for name in ("quick", "mini", "paper"):
+    for name in ("quick", "mini", "paper", "paper_shape"):
         cfg = resolve_config(name)
         assert cfg.profile == name and cfg.model.extract_layer == cfg.model.video_layers // 2
     assert resolve_config("paper").model.video_layers == 30

@@ -132,6 +132,24 @@ def _workers_run(args: argparse.Namespace) -> list[str]:
     ]
 
 
+def _collect_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", default="suites/maniskill_plus.yaml", help="suite YAML file")
+    parser.add_argument("--task", action="append", help="only this task (repeatable)")
+    parser.add_argument("--episodes", type=int, default=10, help="demos per task and run")
+
+
+def _collect_run(args: argparse.Namespace) -> list[str]:
+    from bench.benchmarks_sim import collection_rates
+
+    return [
+        f"collect {r['task']}: 1 worker {r['demos_per_min_1']:.1f} demos/min, 2 workers "
+        f"{r['demos_per_min_2']:.1f} demos/min ({r['episodes']} demos each, start-up "
+        f"included; expert failures {r['failures_1']} / {r['failures_2']}); "
+        f"{r['mb_per_100']:.0f} MB per 100 demos"
+        for r in collection_rates(args.suite, args.task, args.episodes)
+    ]
+
+
 BENCHMARKS: list[Benchmark] = [
     Benchmark(
         "table",
