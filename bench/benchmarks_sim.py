@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import statistics
 import tempfile
@@ -131,12 +132,13 @@ def _expert_plan(env: Any, v: Variant, expert: Any) -> np.ndarray:
 
 
 def harness_overhead(
-    suite_path: str, categories: tuple[str, ...] | None = None, replan: int = 8, repeats: int = 2
+    suite_path: str, categories: tuple[str, ...] | None = None, replan: int = 8, repeats: int = 3
 ) -> dict:
     """`evaluate()` (plan, policy loading, rollouts, store writes, eval_info) vs a bare loop
     doing the same resets, steps, renders and policy calls on the same episodes in the same
-    order. Each side builds its own scenes; they alternate `repeats` times after one warm-up
-    render has compiled the shaders, and the fastest run of each side is compared."""
+    order (the same random-policy seeds). Each side builds its own scenes; they alternate
+    `repeats` times after one warm-up render has compiled the shaders, and the medians of the
+    two sides are compared (a shared CPU varies by tens of percent between runs)."""
     from bench.envs import EnvPool
     from bench.evaluate import evaluate, plan_episodes, release_scenes
     from bench.policies import RandomPolicy
@@ -238,14 +240,54 @@ def worker_scaling(
             shutil.rmtree(tmp, ignore_errors=True)
     out["speedup"] = out[2]["episodes_per_hour"] / out[1]["episodes_per_hour"]
     out["steady_speedup"] = out[2]["steady_per_hour"] / out[1]["steady_per_hour"]
+    out["one_core"] = _one_core_worker(suite_path, task, categories)
+    out["steady_speedup_per_core"] = out[2]["steady_per_hour"] / out["one_core"]["steady_per_hour"]
     return out
+
+
+def _one_core_worker(suite_path: str, task: str | None, categories: tuple[str, ...] | None) -> dict:
+    """1 worker held to one core (`eval` in a process with LP_NUM_THREADS=1): the unit that 2
+    workers on 2 cores should double. A plain single worker also rasterises on the second core
+    through lavapipe's threads."""
+    import subprocess
+    import sys
+
+    from bench.store import Store
+
+    tmp = Path(tempfile.mkdtemp())
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "eval",
+        suite_path,
+        "--policy",
+        "random:images",
+        "--results",
+        str(tmp),
+        "--workers",
+        "1",
+        "--name",
+        "one_core",
+    ]
+    cmd += ["--task", task] if task else []
+    for c in categories or ():
+        cmd += ["--category", c]
+    env = {**os.environ, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1"}
+    try:
+        subprocess.run(cmd, env=env, check=True, capture_output=True)
+        done = Store(tmp).episodes_df()["created_at"]
+        return {"episodes": len(done), "steady_per_hour": _steady_rate(done, 1)}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _steady_rate(created_at: Any, workers: int) -> float:
     """Episodes/hour between the `workers`-th finished episode and the last one."""
     import pandas as pd
 
-    t = sorted(pd.to_datetime(created_at).astype("int64") / 1e9)
+    stamps = pd.to_datetime(pd.Series(created_at), utc=True)
+    t = sorted((stamps - stamps.min()).dt.total_seconds())
     if len(t) <= workers:
         return float("nan")
     return 3600 * (len(t) - workers) / max(1e-9, t[-1] - t[workers - 1])

@@ -66,8 +66,14 @@ def compare_latency(
             total = time.perf_counter() - start
             if i >= warmup:
                 samples[name].append({**timer.seconds, "total": total})
+    keys = (*STAGES, "total")
     medians = {
-        name: {key: statistics.median(s[key] for s in rows) for key in (*STAGES, "total")}
+        name: {key: statistics.median(s[key] for s in rows) for key in keys}
+        for name, rows in samples.items()
+    }
+    # The spread: 25th and 75th percentiles of every stage.
+    quartiles = {
+        name: {key: _quartiles([s[key] for s in rows]) for key in keys}
         for name, rows in samples.items()
     }
     return {
@@ -79,5 +85,15 @@ def compare_latency(
         "video_layers": {name: c.feature_layer for name, c in variants.items()},
         "parameters": {name: sum(p.numel() for p in m.parameters()) for name, m in models.items()},
         "median_s": medians,
+        "quartiles_s": quartiles,
         "ratio_fast_wam_over_arps": medians["fast_wam"]["total"] / medians["arps"]["total"],
+        "ratio_arps_over_fast_wam": medians["arps"]["total"] / medians["fast_wam"]["total"],
     }
+
+
+def _quartiles(values: list[float]) -> tuple[float, float]:
+    """(25th, 75th) percentile; both the value itself for a single sample."""
+    if len(values) < 2:
+        return values[0], values[0]
+    q = statistics.quantiles(values, n=4, method="inclusive")
+    return q[0], q[2]

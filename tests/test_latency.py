@@ -39,6 +39,10 @@ def test_compare_latency_times_both_interfaces_per_stage() -> None:
     )
     ratio = report["median_s"]["fast_wam"]["total"] / report["median_s"]["arps"]["total"]
     assert report["ratio_fast_wam_over_arps"] == pytest.approx(ratio)
+    assert report["ratio_arps_over_fast_wam"] == pytest.approx(1 / ratio)
+    for name in ("arps", "fast_wam"):  # the spread brackets the median
+        for key, (low, high) in report["quartiles_s"][name].items():
+            assert low <= report["median_s"][name][key] <= high
 
 
 def test_latency_cli_prints_json(capsys) -> None:

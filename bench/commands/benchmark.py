@@ -129,6 +129,9 @@ def _workers_run(args: argparse.Namespace) -> list[str]:
         f"workers: steady (every worker warm) 1 worker {one['steady_per_hour']:.0f} ep/h, "
         f"2 workers {two['steady_per_hour']:.0f} ep/h = {r['steady_speedup']:.2f}x "
         f"({verdict} the {WORKERS_BAR}x bar)",
+        f"workers: 1 worker held to one core (LP_NUM_THREADS=1) "
+        f"{r['one_core']['steady_per_hour']:.0f} ep/h steady: 2 workers = "
+        f"{r['steady_speedup_per_core']:.2f}x of one core",
     ]
 
 

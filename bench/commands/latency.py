@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_latency)
 
 
+LATENCY_BAR = 0.87  # ARPS end to end at most this fraction of the Fast-WAM-style baseline
+
+
 def cmd_latency(args: argparse.Namespace) -> int:
     import torch
 
@@ -64,6 +67,17 @@ def cmd_latency(args: argparse.Namespace) -> int:
     for stage in stages:
         row = "".join(f"{1e3 * report['median_s'][n][stage]:>10.2f}ms" for n in report["median_s"])
         print(f"{stage:<18}{row}")
+    quart = report["quartiles_s"]
+    spread = "".join(
+        f"{1e3 * quart[n]['total'][0]:.1f}-{1e3 * quart[n]['total'][1]:.1f}".rjust(12)
+        for n in report["median_s"]
+    )
+    print(f"{'total p25-p75 ms':<18}{spread}")
     print(f"video layers run: {report['video_layers']}")
-    print(f"ratio fast_wam / arps (total): {report['ratio_fast_wam_over_arps']:.2f}")
+    ratio = report["ratio_arps_over_fast_wam"]
+    verdict = "meets" if ratio <= LATENCY_BAR else "does not meet"
+    print(
+        f"ratio arps / fast_wam (total): {ratio:.2f} ({verdict} the report's bar of "
+        f"<= {LATENCY_BAR}; it measured 306 vs 353 ms)"
+    )
     return 0
