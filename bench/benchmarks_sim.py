@@ -140,7 +140,7 @@ def harness_overhead(
     `repeats` times after one warm-up render has compiled the shaders, and the medians of the
     two sides are compared (a shared CPU varies by tens of percent between runs)."""
     from bench.envs import EnvPool
-    from bench.evaluate import evaluate, plan_episodes, release_scenes
+    from bench.evaluate import plan_episodes
     from bench.policies import RandomPolicy
 
     suite = load_suite(suite_path)
@@ -157,33 +157,29 @@ def harness_overhead(
         _bare_loop(pool, variants, RandomPolicy(needs_images=True), replan)
         pool.close()
         bare.append(time.perf_counter() - t0)
-        tmp = Path(tempfile.mkdtemp())
-        release_scenes()  # evaluate() builds its scenes, as the bare loop does
-        try:
-            t0 = time.perf_counter()
-            evaluate(
-                suite_path,
-                "random:images",
-                tmp,
-                "bench",
-                {"axis": "bench"},
-                categories=cats,
-                workers=1,
-                clean_arm=False,
-                progress=False,
-                replan=replan,
-            )
-            harness.append(time.perf_counter() - t0)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-    return {
-        "bare_s": min(bare),
-        "harness_s": min(harness),
-        "overhead": min(harness) / min(bare) - 1.0,
-        "episodes": len(variants),
-        "bare_runs": bare,
-        "harness_runs": harness,
-    }
+        seconds, _ = _random_eval(suite_path, categories=cats, clean_arm=False, replan=replan)
+        harness.append(seconds)
+    b, h = statistics.median(bare), statistics.median(harness)
+    return {"bare_s": b, "harness_s": h, "overhead": h / b - 1.0, "episodes": len(variants),
+            "bare_runs": bare, "harness_runs": harness}  # fmt: skip
+
+
+def _random_eval(suite_path: str, workers: int = 1, **kwargs: Any) -> tuple[float, Any]:
+    """Wall seconds of `evaluate()` of the `random:images` policy into a temporary store, and
+    the stored episodes' finishing times. The scenes are built anew, as a fresh process would."""
+    from bench.evaluate import evaluate, release_scenes
+    from bench.store import Store
+
+    tmp = Path(tempfile.mkdtemp())
+    release_scenes()
+    try:
+        t0 = time.perf_counter()
+        evaluate(suite_path, "random:images", tmp, "bench", {"axis": "bench"}, workers=workers,
+                 progress=False, **kwargs)  # fmt: skip
+        seconds = time.perf_counter() - t0
+        return seconds, Store(tmp).episodes_df()["created_at"]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> None:
@@ -208,36 +204,20 @@ def worker_scaling(
     """Episodes/hour of `evaluate` with 1 and 2 persistent worker processes, end to end (worker
     start-up included) and steady (from the moment every worker has finished its first episode:
     what a long evaluation runs at)."""
-    from bench.evaluate import evaluate, release_scenes
-    from bench.store import Store
-
     out: dict[Any, Any] = {}
     for workers in (1, 2):
-        tmp = Path(tempfile.mkdtemp())
-        release_scenes()  # both arms build their scenes
-        try:
-            t0 = time.perf_counter()
-            evaluate(
-                suite_path,
-                "random:images",
-                tmp,
-                f"w{workers}",
-                {"axis": "bench"},
-                tasks=[task] if task else None,
-                categories=list(categories) if categories else None,
-                workers=workers,
-                progress=False,
-                clean_arm=True,
-            )
-            wall = time.perf_counter() - t0
-            done = Store(tmp).episodes_df()["created_at"]
-            out[workers] = {
-                "episodes": len(done),
-                "episodes_per_hour": 3600 * len(done) / wall,
-                "steady_per_hour": _steady_rate(done, workers),
-            }
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+        wall, done = _random_eval(
+            suite_path,
+            workers,
+            tasks=[task] if task else None,
+            categories=list(categories) if categories else None,
+            clean_arm=True,
+        )
+        out[workers] = {
+            "episodes": len(done),
+            "episodes_per_hour": 3600 * len(done) / wall,
+            "steady_per_hour": _steady_rate(done, workers),
+        }
     out["speedup"] = out[2]["episodes_per_hour"] / out[1]["episodes_per_hour"]
     out["steady_speedup"] = out[2]["steady_per_hour"] / out[1]["steady_per_hour"]
     out["one_core"] = _one_core_worker(suite_path, task, categories)
