@@ -179,6 +179,12 @@ BENCHMARKS: list[Benchmark] = [
         _workers_arguments,
         _workers_run,
     ),
+    Benchmark(
+        "collect",
+        "demos/min per task with 1 and 2 workers, MB per 100 demos",
+        _collect_arguments,
+        _collect_run,
+    ),
 ]
 
 
