@@ -22,13 +22,14 @@ REPO = Path(bench.__file__).resolve().parents[1]
 # The source each job kind runs: editing any of it changes the keys of that kind's jobs.
 CODE: dict[str, tuple[str, ...]] = {
     "collect": ("bench/data*", "bench/expert*", "bench/env*", "bench/perturb*", "bench/rollout*",
-                "bench/policy.py", "bench/suite.py", "bench/schema.py", "bench/timeline.py"),
+                "bench/policy.py", "bench/robot.py", "bench/suite.py", "bench/schema.py",
+                "bench/timeline.py"),
     "teacher": ("bench/teachers*", "models/teachers*", "bench/data*", "bench/timeline.py"),
     "cache": ("bench/teachers*", "models/teachers*", "bench/data*", "bench/timeline.py"),
     "train": ("bench/train*", "bench/data*", "bench/timeline.py", "models"),
     "eval": ("bench/evaluate*", "bench/rollout*", "bench/policy*", "bench/checkpoint*",
-             "bench/env*", "bench/perturb*", "bench/expert*", "bench/suite.py", "bench/schema.py",
-             "bench/store.py"),
+             "bench/env*", "bench/perturb*", "bench/expert*", "bench/robot.py", "bench/suite.py",
+             "bench/schema.py", "bench/store.py"),
 }  # fmt: skip
 LIBRARIES: dict[str, tuple[str, ...]] = {
     "collect": ("mani-skill", "sapien"),
