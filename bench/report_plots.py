@@ -23,7 +23,8 @@ def _colours(n: int) -> list:
     return [cmap(i % cmap.N) for i in range(n)]
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def save_figure(fig: plt.Figure, path: Path) -> Path:
+    """Writes a PNG atomically (temporary file, then rename) and closes the figure."""
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
     fig.savefig(tmp, dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -58,7 +59,7 @@ def plot_categories(table: AblationTable, path: Path) -> Path:
         bbox_to_anchor=(1.01, 1),
         loc="upper left",
     )
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_levels(table: AblationTable, path: Path) -> Path:
@@ -105,4 +106,4 @@ def plot_levels(table: AblationTable, path: Path) -> Path:
         )
     fig.suptitle("Success against perturbation level, 95 % Wilson intervals")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -18,6 +18,8 @@ matplotlib.use("Agg")  # headless: plots are files
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from bench.report_plots import save_figure  # noqa: E402
+
 COLUMNS = ("analysis", "policy", "category", "condition", "metric", "value", "n", "note")
 TITLES = {
     ("neighbours", "trajectory_cosine"): "Future-behaviour neighbours: centred trajectory cosine",
@@ -92,14 +94,6 @@ def write_csv(path: Path, df: pd.DataFrame) -> Path:
     return write_text(path, df.to_csv(index=False))
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
-
-
 def plot_neighbours(df: pd.DataFrame, path: Path) -> Path:
     """One bar per policy, the random baselines as horizontal lines."""
     part = df[(df["analysis"] == "neighbours") & (df["metric"] == "trajectory_cosine")]
@@ -113,7 +107,7 @@ def plot_neighbours(df: pd.DataFrame, path: Path) -> Path:
     ax.set_ylabel("trajectory cosine of the nearest state")
     ax.set_title("Future-behaviour neighbours")
     ax.legend(fontsize="small")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_invariance(df: pd.DataFrame, path: Path) -> Path:
@@ -134,7 +128,7 @@ def plot_invariance(df: pd.DataFrame, path: Path) -> Path:
     ax.set_ylabel("state distance / between-scene distance")
     ax.set_title("Invariance of the state to re-rendering and corruption")
     ax.legend(fontsize="small")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_noise(df: pd.DataFrame, path: Path) -> Path:
@@ -151,4 +145,4 @@ def plot_noise(df: pd.DataFrame, path: Path) -> Path:
     ax.set_ylim(-5, 105)
     ax.set_title("Closed-loop success under state noise")
     ax.legend(fontsize="small")
-    return _save(fig, path)
+    return save_figure(fig, path)
