@@ -247,3 +247,16 @@ def test_interrupted_training_resumes(dataset: Path, tmp_path: Path, monkeypatch
     info = json.loads((tmp_path / "config.json").read_text())["training"]
     assert info["resumed_from_step"] == 4 and info["steps_done"] == 4
     assert not (tmp_path / "train_state.ckpt").exists()
+
+
+def test_schedule_anneals_by_the_time_cap_when_it_comes_first():
+    """A run the time cap stops early still ends at a low learning rate and EMA momentum 1."""
+    from bench.teachers.train import _schedules
+
+    args = with_overrides("quick", steps=1000, time_limit_s=100.0)
+    lr_mid, _ = _schedules(500, args, elapsed_s=10.0)
+    lr_end, momentum_end = _schedules(200, args, elapsed_s=100.0)
+    assert lr_mid == pytest.approx(args.lr * 0.5 * (1 + np.cos(np.pi * 0.5)))
+    assert lr_end == pytest.approx(0.0, abs=1e-12) and momentum_end == pytest.approx(1.0)
+    uncapped = with_overrides("quick", steps=1000, time_limit_s=None)
+    assert _schedules(500, uncapped, elapsed_s=1e9)[0] == pytest.approx(lr_mid)

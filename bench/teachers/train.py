@@ -75,10 +75,15 @@ def mini_config(name: str, args: TrainArgs) -> MiniConfig:
     )
 
 
-def _schedules(step: int, args: TrainArgs) -> tuple[float, float]:
-    """(learning rate, EMA momentum) at a step."""
+def _schedules(step: int, args: TrainArgs, elapsed_s: float = 0.0) -> tuple[float, float]:
+    """(learning rate, EMA momentum) at a step. Progress is the larger of the step fraction and
+    the fraction of the time cap spent, so a run the cap stops early still ends annealed (low
+    learning rate, EMA momentum 1) instead of being cut in the middle of its cosine."""
     warmup = max(1, int(0.05 * args.steps))
-    progress = min(1.0, step / max(1, args.steps))
+    progress = step / max(1, args.steps)
+    if args.time_limit_s:
+        progress = max(progress, elapsed_s / args.time_limit_s)
+    progress = min(1.0, progress)
     lr = args.lr * min(1.0, (step + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * progress))
     momentum = 1 - (1 - args.ema_start) * 0.5 * (1 + math.cos(math.pi * progress))
     return lr, momentum
@@ -160,7 +165,7 @@ def _loop(objective, opt, bank, rng, args, cfg, dev, state_path, label, progress
     bar = tqdm(total=args.steps, initial=step, desc=label, disable=not progress)
     tick = last_save = time.perf_counter()
     while step < args.steps and (args.time_limit_s is None or elapsed < args.time_limit_s):
-        lr, momentum = _schedules(step, args)
+        lr, momentum = _schedules(step, args, elapsed)
         for group in opt.param_groups:
             group["lr"] = lr
         loss = objective.loss(objective.sample(bank, rng, args.batch_size), dev)
