@@ -134,34 +134,114 @@ def _expert_plan(env: Any, v: Variant, expert: Any) -> np.ndarray:
 def harness_overhead(
     suite_path: str, categories: tuple[str, ...] | None = None, replan: int = 8, repeats: int = 3
 ) -> dict:
-    """`evaluate()` (plan, policy loading, rollouts, store writes, eval_info) vs a bare loop
-    doing the same resets, steps, renders and policy calls on the same episodes in the same
-    order (the same random-policy seeds). Each side builds its own scenes; they alternate
-    `repeats` times after one warm-up render has compiled the shaders, and the medians of the
-    two sides are compared (a shared CPU varies by tens of percent between runs)."""
+    """`evaluate()` (plan, policy loading, scenes, rollouts, store writes, eval_info) vs a bare
+    loop doing the same resets, steps, renders and policy calls on the same episodes in the same
+    order (the same random-policy seeds), each side in a fresh process so that both start from
+    the same state (no scenes, no warm caches, the same torch threads). The sides alternate
+    `repeats` times in the order bare, harness, harness, bare, ... so a drifting machine load
+    falls on both; medians are compared (a shared CPU varies by tens of percent between runs).
+    Per-episode wall times of the two sides are paired too: the median paired difference says
+    whether any gap sits inside the rollouts or around them."""
+    bare: list[dict] = []
+    harness: list[dict] = []
+    for i in range(repeats):
+        order = ("bare", "harness") if i % 2 == 0 else ("harness", "bare")
+        for side in order:
+            run = _in_fresh_process(_harness_side, side, suite_path, categories, replan)
+            (bare if side == "bare" else harness).append(run)
+    b = statistics.median(r["total_s"] for r in bare)
+    h = statistics.median(r["total_s"] for r in harness)
+    ids = sorted(bare[0]["episode_s"])
+    per_b = np.median([[r["episode_s"][i] for i in ids] for r in bare], axis=0)
+    per_h = np.median([[r["episode_s"][i] for i in ids] for r in harness], axis=0)
+    return {
+        "bare_s": b,
+        "harness_s": h,
+        "overhead": h / b - 1.0,
+        "episodes": len(per_b),
+        "bare_runs": [r["total_s"] for r in bare],
+        "harness_runs": [r["total_s"] for r in harness],
+        "bare_episodes_s": float(per_b.sum()),
+        "harness_episodes_s": float(per_h.sum()),
+        "paired_episode_ms": float(1000 * np.median(per_h - per_b)),
+    }
+
+
+def _in_fresh_process(fn: Any, *args: Any) -> Any:
+    """`fn(*args)` in a new spawned interpreter (nothing inherited but the environment)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result()
+
+
+def _harness_side(
+    side: str, suite_path: str, categories: tuple[str, ...] | None, replan: int
+) -> dict[str, Any]:
+    """One side of the harness benchmark, timed from before the scenes are built to after the
+    last record: total seconds and each episode's wall seconds by variant id."""
+    import torch
+
+    torch.set_num_threads(1)  # what an evaluation worker runs with
+    cats = list(categories) if categories else None
+    return (_evaluate_side if side == "harness" else _bare_side)(suite_path, cats, replan)
+
+
+def _evaluate_side(suite_path: str, cats: list[str] | None, replan: int) -> dict[str, Any]:
+    from bench.evaluate import evaluate
+    from bench.store import Store
+
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        t0 = time.perf_counter()
+        run_id = evaluate(
+            suite_path, "random:images", tmp, "bench", {"axis": "bench"},
+            categories=cats, clean_arm=False, replan=replan, progress=False,
+        )  # fmt: skip
+        total = time.perf_counter() - t0
+        df = Store(tmp).episodes_df([run_id])
+        episodes = dict(zip(df["variant_id"], df["wall_s"], strict=True))
+        return {"total_s": total, "episode_s": episodes}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _bare_side(suite_path: str, cats: list[str] | None, replan: int) -> dict[str, Any]:
     from bench.envs import EnvPool
     from bench.evaluate import plan_episodes
     from bench.policies import RandomPolicy
 
+    t0 = time.perf_counter()
     suite = load_suite(suite_path)
-    cats = list(categories) if categories else None
     variants = [v for v, _ in plan_episodes(suite, cats, clean_arm=False)]
-    warm = EnvPool(suite)
-    warm.get(variants[0].task).reset(variants[0])
-    warm.get(variants[0].task).render()
-    warm.close()
-    bare, harness = [], []
-    for _ in range(repeats):
+    pool = EnvPool(suite)
+    seconds = _bare_loop(pool, variants, RandomPolicy(needs_images=True), replan)
+    pool.close()
+    total = time.perf_counter() - t0
+    episodes = dict(zip((v.id for v in variants), seconds, strict=True))
+    return {"total_s": total, "episode_s": episodes}
+
+
+def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> list[float]:
+    """The rollouts of an evaluation with nothing around them: reset, render, act, step. Returns
+    each episode's wall seconds (timed like `run_episode`: from its reset to its last step)."""
+    seconds = []
+    for v in variants:
+        env = pool.get(v.task)
         t0 = time.perf_counter()
-        pool = EnvPool(suite)
-        _bare_loop(pool, variants, RandomPolicy(needs_images=True), replan)
-        pool.close()
-        bare.append(time.perf_counter() - t0)
-        seconds, _ = _random_eval(suite_path, categories=cats, clean_arm=False, replan=replan)
-        harness.append(seconds)
-    b, h = statistics.median(bare), statistics.median(harness)
-    return {"bare_s": b, "harness_s": h, "overhead": h / b - 1.0, "episodes": len(variants),
-            "bare_runs": bare, "harness_runs": harness}  # fmt: skip
+        env.reset(v)
+        policy.reset(v.task, v.instruction or env.spec.instruction, v.seed)
+        steps, success = 0, False
+        while steps < env.max_steps and not success:
+            chunk = policy.act(Observation(env.render(), env.proprio(), "", {}))
+            for a in chunk[:replan]:
+                success = env.step(a).success
+                steps += 1
+                if success or steps >= env.max_steps:
+                    break
+        seconds.append(time.perf_counter() - t0)
+    return seconds
 
 
 def _random_eval(suite_path: str, workers: int = 1, **kwargs: Any) -> tuple[float, Any]:
@@ -180,22 +260,6 @@ def _random_eval(suite_path: str, workers: int = 1, **kwargs: Any) -> tuple[floa
         return seconds, Store(tmp).episodes_df()["created_at"]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> None:
-    """The rollouts of an evaluation with nothing around them: reset, render, act, step."""
-    for v in variants:
-        env = pool.get(v.task)
-        env.reset(v)
-        policy.reset(v.task, v.instruction or env.spec.instruction, v.seed)
-        steps, success = 0, False
-        while steps < env.max_steps and not success:
-            chunk = policy.act(Observation(env.render(), env.proprio(), "", {}))
-            for a in chunk[:replan]:
-                success = env.step(a).success
-                steps += 1
-                if success or steps >= env.max_steps:
-                    break
 
 
 def worker_scaling(

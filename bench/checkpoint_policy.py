@@ -27,6 +27,7 @@ class CheckpointPolicy:
     """`act(obs)` -> float32 [chunk, A] actions in the env's units, from the current frame."""
 
     needs_images = True
+    needs_privileged = False
 
     def __init__(self, path: str | Path, device: str = "cpu") -> None:
         torch.set_num_threads(1)

@@ -106,15 +106,16 @@ class SuiteEnv:
     def success(self) -> bool:
         return bool(self._env.evaluate()["success"][0])
 
-    def observe(self, render: bool = True) -> Observation:
-        """The policy's observation; `render=False` skips the cameras (privileged policies)."""
+    def observe(self, render: bool = True, privileged: bool = True) -> Observation:
+        """The policy's observation; `render=False` skips the cameras (privileged policies),
+        `privileged=False` the simulator state (policies that never read it)."""
         assert self.variant is not None, "reset() first"
         images = self.render() if render else {}
         return Observation(
             images=images,
             proprio=self.proprio(),
             instruction=self.variant.instruction or self.spec.instruction,
-            privileged=self.privileged(),
+            privileged=self.privileged() if privileged else {},
         )
 
     def render(self) -> dict[str, np.ndarray]:

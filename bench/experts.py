@@ -155,6 +155,7 @@ class ExpertPolicy:
 
     name = "expert"
     needs_images = False
+    needs_privileged = True
 
     def __init__(self) -> None:
         self._expert: _Expert | None = None

@@ -19,6 +19,7 @@ class RandomPolicy:
     """
 
     name = "random"
+    needs_privileged = False
 
     def __init__(self, chunk: int = 8, action_dim: int = 4, needs_images: bool = False) -> None:
         self.chunk, self.action_dim, self.needs_images = chunk, action_dim, needs_images

@@ -32,6 +32,10 @@ class Policy(Protocol):
 
     name: str
     needs_images: bool  # False for privileged policies: the engine then skips rendering
+    # Policies that read `Observation.privileged` (the scripted expert) set this True; others may
+    # set it False to spare the simulator-state queries (a contact query each) at every call.
+    # The engine treats a policy without the attribute as needing it.
+    needs_privileged: bool
 
     def reset(self, task: str, instruction: str, seed: int) -> None:
         """Called at the start of every episode."""

@@ -80,7 +80,9 @@ def run_episode(
         policy.reset(variant.task, variant.instruction or env.spec.instruction, variant.seed)
         every = bool(observer and observer.every_frame)
         render_query = policy.needs_images or every
-        obs = env.observe(render=render_query)
+        # Observers (data collection, recordings) read the simulator state too.
+        state = bool(getattr(policy, "needs_privileged", True) or observer)
+        obs = env.observe(render=render_query, privileged=state)
         while steps < env.max_steps and not success:
             chunk = _query(policy, obs)
             queries += 1
@@ -93,13 +95,13 @@ def run_episode(
                 last = steps >= env.max_steps or success
                 obs = None
                 if every:
-                    obs = env.observe(render=True)
+                    obs = env.observe(render=True, privileged=state)
                 if observer:
                     observer.on_step(steps, obs, action, success)
                 if last:
                     break
             if not success and steps < env.max_steps:
-                obs = obs if obs is not None else env.observe(render=render_query)
+                obs = obs if obs is not None else env.observe(render_query, state)
     except _PolicyError as err:
         error = f"policy: {err}"
     except Exception as err:  # the simulator, or our own harness around it

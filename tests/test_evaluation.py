@@ -43,13 +43,14 @@ class CountingPolicy:
     name = "counting"
 
     def __init__(self, needs_images: bool) -> None:
-        self.needs_images, self.with_images = needs_images, 0
+        self.needs_images, self.with_images, self.with_state = needs_images, 0, 0
 
     def reset(self, task: str, instruction: str, seed: int) -> None:
         pass
 
     def act(self, obs: Observation) -> np.ndarray:
         self.with_images += bool(obs.images)
+        self.with_state += bool(obs.privileged)
         return np.zeros((8, 4), np.float32)
 
 
@@ -80,6 +81,18 @@ def test_render_on_demand(env_pool, quick_suite) -> None:
     a = run_episode(env_pool.get("PushCube-v1"), blind, v, replan=8)
     b = run_episode(env_pool.get("PushCube-v1"), seeing, v, replan=8)
     assert blind.with_images == 0 and seeing.with_images == b.queries == a.queries
+
+
+def test_simulator_state_only_for_policies_that_read_it(env_pool, quick_suite) -> None:
+    """A policy without `needs_privileged` gets the state (safe default); one that declares it
+    False is spared the queries."""
+    v = quick_suite.in_domain("PushCube-v1")[1]
+    default, spared = CountingPolicy(False), CountingPolicy(False)
+    spared.needs_privileged = False
+    a = run_episode(env_pool.get("PushCube-v1"), default, v, replan=8)
+    b = run_episode(env_pool.get("PushCube-v1"), spared, v, replan=8)
+    assert default.with_state == a.queries > 0 and spared.with_state == 0
+    assert (a.steps, a.success) == (b.steps, b.success)
 
 
 def test_identical_seeds_identical_outcomes(env_pool, quick_suite) -> None:

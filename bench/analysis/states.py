@@ -115,6 +115,7 @@ class StateNoisePolicy:
     """
 
     needs_images = True
+    needs_privileged = False
 
     def __init__(self, policy: CheckpointPolicy, dose: float, rms: float) -> None:
         if dose < 0 or not np.isfinite(dose) or rms < 0 or not np.isfinite(rms):

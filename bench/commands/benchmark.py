@@ -104,10 +104,14 @@ def _harness_run(args: argparse.Namespace) -> list[str]:
     verdict = "within" if r["overhead"] <= HARNESS_BAR else "OVER"
     runs = lambda xs: ", ".join(f"{x:.1f}" for x in xs)  # noqa: E731
     return [
-        f"harness: {r['episodes']} episodes (in-domain and every category), bare loop "
+        f"harness: {r['episodes']} episodes (in-domain and every category), each side in a "
+        f"fresh process, bare loop "
         f"{r['bare_s']:.1f} s (runs {runs(r['bare_runs'])}), evaluate() {r['harness_s']:.1f} s "
         f"(runs {runs(r['harness_runs'])}): overhead {100 * r['overhead']:+.1f} % "
-        f"({verdict} the {100 * HARNESS_BAR:.0f} % bar)"
+        f"({verdict} the {100 * HARNESS_BAR:.0f} % bar)",
+        f"harness: inside the rollouts (sum of per-episode medians) bare "
+        f"{r['bare_episodes_s']:.1f} s, evaluate() {r['harness_episodes_s']:.1f} s; median "
+        f"paired difference {r['paired_episode_ms']:+.1f} ms per episode",
     ]
 
 
