@@ -260,3 +260,51 @@ def test_schedule_anneals_by_the_time_cap_when_it_comes_first():
     assert lr_end == pytest.approx(0.0, abs=1e-12) and momentum_end == pytest.approx(1.0)
     uncapped = with_overrides("quick", steps=1000, time_limit_s=None)
     assert _schedules(500, uncapped, elapsed_s=1e9)[0] == pytest.approx(lr_mid)
+
+
+class AggregatorContract(torch.nn.Module):
+    """Follows VGGT's documented aggregator contract: images [B, S, 3, H, W] in [0, 1] ->
+    (per-block tokens [B, S, 1 + registers + patches, 2C] = frame half | global half, index of
+    the first patch token); `camera_token` [1, 2, 1, C], `patch_size`. Special tokens carry
+    1e6 and the frame half -1e6, so a field that kept either would show it; the global half of
+    patch p of frame s is (s, p, mean pixel value)."""
+
+    def __init__(self, dim: int = 3, patch: int = 14, registers: int = 4) -> None:
+        super().__init__()
+        self.patch_size, self.registers = patch, registers
+        self.camera_token = torch.nn.Parameter(torch.zeros(1, 2, 1, dim))
+        self.seen: tuple[int, ...] = ()
+        self.pixel_range = (0.0, 0.0)
+
+    def forward(self, images: torch.Tensor):
+        b, s, _, h, w = images.shape
+        self.seen, self.pixel_range = tuple(images.shape), (images.min().item(), images.max().item())
+        g, dim = h // self.patch_size, self.camera_token.shape[-1]
+        frame = torch.arange(s, dtype=torch.float32).view(1, s, 1).expand(b, s, g * g)
+        position = torch.arange(g * g, dtype=torch.float32).view(1, 1, -1).expand(b, s, -1)
+        value = images.mean(dim=(2, 3, 4))[:, :, None].expand(-1, -1, g * g)
+        patches = torch.stack([frame, position, value], dim=-1)[..., :dim]
+        special = torch.full((b, s, 1 + self.registers, dim), 1e6)
+        global_half = torch.cat([special, patches], dim=2)
+        tokens = torch.cat([torch.full_like(global_half, -1e6), global_half], dim=-1)
+        return [tokens * 0, tokens], 1 + self.registers
+
+
+def test_vggt_adapter_keeps_the_global_half_of_the_last_block_patch_tokens() -> None:
+    from models.teachers.vggt import VGGTAdapter
+
+    model = torch.nn.Module()
+    model.aggregator = AggregatorContract()
+    adapter = VGGTAdapter(model, image_size=56)  # 4 x 4 patches of 14 pixels
+    frames = torch.full((2, 4, 32, 32, 3), 255, dtype=torch.uint8)
+    frames[1] = 0
+    field = adapter.encode(frames)
+    assert adapter.dim == 3 and field.shape == (2, GRID, GRID, 3)
+    assert model.aggregator.seen == (2, 4, 3, 56, 56)
+    assert model.aggregator.pixel_range == (0.0, 1.0)  # [0, 1], VGGT normalises itself
+    assert torch.allclose(field[..., 0], torch.full((2, GRID, GRID), 1.5))  # mean frame index
+    # 4 x 4 patches pooled to 8 x 8: each cell repeats its patch, row-major patch index.
+    expected = torch.arange(16, dtype=torch.float32).view(4, 4)
+    expected = expected.repeat_interleave(2, 0).repeat_interleave(2, 1)
+    assert torch.allclose(field[0, ..., 1], expected)
+    assert torch.allclose(field[:, 0, 0, 2], torch.tensor([1.0, 0.0]))
