@@ -278,7 +278,8 @@ class AggregatorContract(torch.nn.Module):
 
     def forward(self, images: torch.Tensor):
         b, s, _, h, w = images.shape
-        self.seen, self.pixel_range = tuple(images.shape), (images.min().item(), images.max().item())
+        self.seen = tuple(images.shape)
+        self.pixel_range = (images.min().item(), images.max().item())
         g, dim = h // self.patch_size, self.camera_token.shape[-1]
         frame = torch.arange(s, dtype=torch.float32).view(1, s, 1).expand(b, s, g * g)
         position = torch.arange(g * g, dtype=torch.float32).view(1, 1, -1).expand(b, s, -1)
