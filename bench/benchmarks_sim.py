@@ -244,39 +244,18 @@ def _bare_loop(pool: Any, variants: list[Variant], policy: Any, replan: int) -> 
     return seconds
 
 
-def _random_eval(suite_path: str, workers: int = 1, **kwargs: Any) -> tuple[float, Any]:
-    """Wall seconds of `evaluate()` of the `random:images` policy into a temporary store, and
-    the stored episodes' finishing times. The scenes are built anew, as a fresh process would."""
-    from bench.evaluate import evaluate, release_scenes
-    from bench.store import Store
-
-    tmp = Path(tempfile.mkdtemp())
-    release_scenes()
-    try:
-        t0 = time.perf_counter()
-        evaluate(suite_path, "random:images", tmp, "bench", {"axis": "bench"}, workers=workers,
-                 progress=False, **kwargs)  # fmt: skip
-        seconds = time.perf_counter() - t0
-        return seconds, Store(tmp).episodes_df()["created_at"]
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def worker_scaling(
     suite_path: str, task: str | None = None, categories: tuple[str, ...] | None = None
 ) -> dict:
-    """Episodes/hour of `evaluate` with 1 and 2 persistent worker processes, end to end (worker
-    start-up included) and steady (from the moment every worker has finished its first episode:
-    what a long evaluation runs at)."""
+    """Episodes/hour of `perturbation-suite eval --workers 1` and `--workers 2`, each a fresh
+    command as a user runs it: end to end (the command's wall time: imports, worker start-up,
+    scenes, shaders) and steady (from the moment every worker has finished its first episode:
+    what a long evaluation runs at). Also 1 worker held to one core, the unit 2 workers on 2
+    cores should double (a plain single worker rasterises on the second core through lavapipe's
+    threads)."""
     out: dict[Any, Any] = {}
     for workers in (1, 2):
-        wall, done = _random_eval(
-            suite_path,
-            workers,
-            tasks=[task] if task else None,
-            categories=list(categories) if categories else None,
-            clean_arm=True,
-        )
+        wall, done = _eval_command(suite_path, workers, task, categories)
         out[workers] = {
             "episodes": len(done),
             "episodes_per_hour": 3600 * len(done) / wall,
@@ -284,44 +263,39 @@ def worker_scaling(
         }
     out["speedup"] = out[2]["episodes_per_hour"] / out[1]["episodes_per_hour"]
     out["steady_speedup"] = out[2]["steady_per_hour"] / out[1]["steady_per_hour"]
-    out["one_core"] = _one_core_worker(suite_path, task, categories)
+    one_core = {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    _, done = _eval_command(suite_path, 1, task, categories, one_core)
+    out["one_core"] = {"episodes": len(done), "steady_per_hour": _steady_rate(done, 1)}
     out["steady_speedup_per_core"] = out[2]["steady_per_hour"] / out["one_core"]["steady_per_hour"]
     return out
 
 
-def _one_core_worker(suite_path: str, task: str | None, categories: tuple[str, ...] | None) -> dict:
-    """1 worker held to one core (`eval` in a process with LP_NUM_THREADS=1): the unit that 2
-    workers on 2 cores should double. A plain single worker also rasterises on the second core
-    through lavapipe's threads."""
+def _eval_command(
+    suite_path: str,
+    workers: int,
+    task: str | None,
+    categories: tuple[str, ...] | None,
+    env_extra: dict[str, str] | None = None,
+) -> tuple[float, Any]:
+    """Wall seconds of one `eval` command of the `random:images` policy (clean arm included)
+    into a temporary store, and the stored episodes' finishing times."""
     import subprocess
     import sys
 
     from bench.store import Store
 
     tmp = Path(tempfile.mkdtemp())
-    cmd = [
-        sys.executable,
-        "-m",
-        "bench.cli",
-        "eval",
-        suite_path,
-        "--policy",
-        "random:images",
-        "--results",
-        str(tmp),
-        "--workers",
-        "1",
-        "--name",
-        "one_core",
-    ]
+    cmd = [sys.executable, "-m", "bench.cli", "eval", suite_path, "--policy", "random:images"]
+    cmd += ["--results", str(tmp), "--workers", str(workers), "--name", f"workers_{workers}"]
     cmd += ["--task", task] if task else []
     for c in categories or ():
         cmd += ["--category", c]
-    env = {**os.environ, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1"}
+    env = {**os.environ, "TQDM_DISABLE": "1", **(env_extra or {})}
     try:
+        t0 = time.perf_counter()
         subprocess.run(cmd, env=env, check=True, capture_output=True)
-        done = Store(tmp).episodes_df()["created_at"]
-        return {"episodes": len(done), "steady_per_hour": _steady_rate(done, 1)}
+        wall = time.perf_counter() - t0
+        return wall, Store(tmp).episodes_df()["created_at"]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

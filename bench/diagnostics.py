@@ -160,14 +160,19 @@ def probe_teacher(
     actions = samples.actions
     rows: list[dict] = []
 
+    test_episodes = np.asarray(samples.keys)[samples.mask("test")]
+
     def add(probe_name: str, inputs: str, x: np.ndarray, y: np.ndarray, grid, m=None):
-        result = probe(*_splits(x, y, samples), grid)
+        result = probe(*_splits(x, y, samples), grid, test_groups=test_episodes)
+        assert result.r2_test_ci is not None
         rows.append(
             {
                 "probe": probe_name,
                 "inputs": inputs,
                 "m": m,
                 "r2_test": result.r2_test,
+                "r2_test_lo": result.r2_test_ci[0],
+                "r2_test_hi": result.r2_test_ci[1],
                 "r2_val": result.r2_val,
                 "lambda": result.lam,
                 "solver": "dual" if result.dual else "primal",
@@ -307,7 +312,9 @@ def diagnose(
         f"(episode, t) (chunks of {CHUNK} actions, the last action repeated past an episode's "
         "end); split by episode "
         f"{episodes['train']}/{episodes['val']}/{episodes['test']} episodes, "
-        f"{counts['train']}/{counts['val']}/{counts['test']} samples (train/val/test)"
+        f"{counts['train']}/{counts['val']}/{counts['test']} samples (train/val/test)",
+        f"95% CI: percentile interval of the test R^2 over 2000 resamplings of the "
+        f"{episodes['test']} test episodes (whole episodes, the fitted probe fixed)",
     ]
     if len(drawn.keys) < samples:
         notes.append(
@@ -341,6 +348,7 @@ def _markdown(table: pd.DataFrame, notes: list[str]) -> str:
         "probe",
         "inputs",
         "r2_test",
+        "95% CI",
         "r2_val",
         "lambda",
         "solver",
@@ -357,7 +365,12 @@ def _markdown(table: pd.DataFrame, notes: list[str]) -> str:
 
     lines = ["# Representation diagnostics", ""] + [f"- {n}" for n in notes] + [""]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(row[c]) for c in cols) + " |" for _, row in table.iterrows()]
+    def value(row: pd.Series, col: str) -> str:
+        if col == "95% CI":
+            return f"[{row['r2_test_lo']:.3f}, {row['r2_test_hi']:.3f}]"
+        return cell(row[col])
+
+    lines += ["| " + " | ".join(value(row, c) for c in cols) + " |" for _, row in table.iterrows()]
     return "\n".join(lines) + "\n"
 
 

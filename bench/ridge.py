@@ -94,6 +94,21 @@ class Ridge:
             out[:, cols] = scaled @ self._coef(cols) + self.y_mean[cols]
         return out
 
+    def sample_errors(
+        self, x: np.ndarray, y: np.ndarray, lam: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per row of an eval set: (squared error at lambda, squared deviation from the training
+        mean), each summed over the output columns, so that R^2 = 1 - sum(sse) / sum(sst)."""
+        scaled = self._project(x) / (self.eigvals + lam)
+        y = np.asarray(y)
+        y = y[:, None] if y.ndim == 1 else y
+        sse, sst = np.zeros(len(y)), np.zeros(len(y))
+        for cols in _blocks(len(self.y_mean)):
+            yc = y[:, cols].astype(np.float64) - self.y_mean[cols]
+            sse += np.square(yc - scaled @ self._coef(cols)).sum(1)
+            sst += np.square(yc).sum(1)
+        return sse, sst
+
     def r2(self, evals: list[tuple[np.ndarray, np.ndarray]], lambdas: np.ndarray) -> np.ndarray:
         """[len(evals), len(lambdas)]: R^2 = 1 - SSE/SST of each eval set (x, y) at each lambda,
         SST taken about the training mean, pooled over all output columns."""
@@ -124,12 +139,14 @@ class Ridge:
 
 @dataclass
 class ProbeResult:
-    """One probe: lambda chosen on validation, R^2 on test at that lambda."""
+    """One probe: lambda chosen on validation, R^2 on test at that lambda, and (when the test
+    rows' episodes are given) a 95 % bootstrap interval of the test R^2 over test episodes."""
 
     r2_test: float
     r2_val: float
     lam: float
     dual: bool
+    r2_test_ci: tuple[float, float] | None = None
 
 
 def probe(
@@ -137,11 +154,33 @@ def probe(
     val: tuple[np.ndarray, np.ndarray],
     test: tuple[np.ndarray, np.ndarray],
     lambdas: np.ndarray,
+    test_groups: np.ndarray | None = None,
 ) -> ProbeResult:
-    """Fits on train, picks the lambda of best validation R^2, reports test R^2 there."""
+    """Fits on train, picks the lambda of best validation R^2, reports test R^2 there.
+
+    `test_groups` (one episode id per test row) adds the interval: test rows of one episode are
+    not independent, so whole episodes are resampled (the fitted probe stays fixed)."""
     model = Ridge.fit(*train)
     scores = model.r2([val, test], lambdas)
     best = int(np.nanargmax(scores[0]))
+    ci = None
+    if test_groups is not None:
+        sse, sst = model.sample_errors(*test, float(lambdas[best]))
+        ci = episode_bootstrap_r2(sse, sst, test_groups)
     return ProbeResult(
-        float(scores[1, best]), float(scores[0, best]), float(lambdas[best]), model.dual
+        float(scores[1, best]), float(scores[0, best]), float(lambdas[best]), model.dual, ci
     )
+
+
+def episode_bootstrap_r2(
+    sse: np.ndarray, sst: np.ndarray, groups: np.ndarray, draws: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """95 % percentile interval of R^2 = 1 - sum(sse) / sum(sst) when whole groups (episodes)
+    are drawn with replacement."""
+    _, index = np.unique(np.asarray(groups), return_inverse=True)
+    k = int(index.max()) + 1
+    sse_g, sst_g = np.bincount(index, sse, k), np.bincount(index, sst, k)
+    pick = np.random.default_rng(seed).integers(0, k, size=(draws, k))
+    r2 = 1.0 - sse_g[pick].sum(1) / np.maximum(sst_g[pick].sum(1), 1e-300)
+    lo, hi = np.percentile(r2, [2.5, 97.5])
+    return float(lo), float(hi)

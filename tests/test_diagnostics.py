@@ -74,6 +74,8 @@ def test_diagnose_writes_the_table_and_plots_for_teachers_side_by_side(dataset, 
     pd.testing.assert_frame_equal(pd.read_csv(out / "diagnostics.csv"), table, check_dtype=False)
     markdown = (out / "diagnostics.md").read_text()
     assert "fewer samples than the protocol's 2048" in markdown and "pixels field" in markdown
+    assert "95% CI" in markdown and "test episodes" in markdown
+    assert (table.r2_test_lo <= table.r2_test_hi).all() and np.isfinite(table.r2_test_lo).all()
 
     for teacher in ("none", "pixels"):
         rows = table[table.teacher == teacher].set_index(["probe", "inputs"]).r2_test
@@ -89,6 +91,8 @@ def test_diagnose_writes_the_table_and_plots_for_teachers_side_by_side(dataset, 
     # the synthetic wrist camera shows the command, so the pixels read it; shuffling kills that
     readability = none.loc["action_readability", "r2_test"]
     assert readability > 0.1
+    lo, hi = none.loc["action_readability", ["r2_test_lo", "r2_test_hi"]]
+    assert lo <= readability <= hi
     assert none.loc["shuffled_pairing", "r2_test"] < readability - 0.1
     wide = table[table.features > table.n_train]
     assert set(wide.solver) == {"dual"}

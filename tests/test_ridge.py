@@ -83,3 +83,32 @@ def test_shuffled_pairing_collapses_r2(seed: int) -> None:
     shuffled = shuffle_pairs(y, split, seed)
     assert sorted(map(tuple, shuffled[split == "val"])) == sorted(map(tuple, y[split == "val"]))
     assert probe(*parts(shuffled), ACTION_GRID).r2_test <= 0.0
+
+
+@pytest.mark.parametrize("n,p", [(150, 20), (30, 80)], ids=["primal", "dual"])
+def test_sample_errors_sum_to_the_probe_r2(n: int, p: int) -> None:
+    x, y = _data(n, p, 4)
+    x_eval, y_eval = _data(25, p, 4, seed=2)
+    model = Ridge.fit(x, y)
+    sse, sst = model.sample_errors(x_eval, y_eval, 10.0)
+    r2 = model.r2([(x_eval, y_eval)], np.array([10.0]))[0, 0]
+    assert sse.shape == sst.shape == (25,)
+    assert 1 - sse.sum() / sst.sum() == pytest.approx(r2, abs=1e-9)
+
+
+def test_episode_bootstrap_interval_brackets_r2_and_narrows_with_episodes() -> None:
+    """Resampling whole episodes: the interval holds the point estimate, and 10x the episodes
+    of the same process give a clearly narrower one."""
+    x, y = _data(2000, 10, 2, noise=2.0)
+    train, val = (x[:600], y[:600]), (x[600:800], y[600:800])
+
+    def width(test_rows: int, rows_per_episode: int) -> float:
+        test = (x[800 : 800 + test_rows], y[800 : 800 + test_rows])
+        groups = np.arange(test_rows) // rows_per_episode
+        result = probe(train, val, test, ACTION_GRID, test_groups=groups)
+        lo, hi = result.r2_test_ci
+        assert lo <= result.r2_test <= hi
+        return hi - lo
+
+    assert width(1200, 10) < 0.6 * width(120, 10)
+    assert probe(train, val, (x[800:], y[800:]), ACTION_GRID).r2_test_ci is None

@@ -118,12 +118,17 @@ def _harness_run(args: argparse.Namespace) -> list[str]:
 def _workers_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="suites/quick.yaml", help="suite YAML file")
     parser.add_argument("--task", default=None, help="one task only (default: every task)")
+    parser.add_argument(
+        "--category",
+        action="append",
+        help="evaluate only this category (repeatable; in_domain included; default: all)",
+    )
 
 
 def _workers_run(args: argparse.Namespace) -> list[str]:
     from bench.benchmarks_sim import worker_scaling
 
-    r = worker_scaling(args.suite, args.task)
+    r = worker_scaling(args.suite, args.task, tuple(args.category) if args.category else None)
     verdict = "meets" if r["steady_speedup"] >= WORKERS_BAR else "BELOW"
     one, two = r[1], r[2]
     return [
