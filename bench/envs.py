@@ -57,8 +57,12 @@ class SuiteEnv:
         self.suite, self.task, self.spec, self.depth = suite, task, spec, depth
         cam = suite.cameras["third_person"]
         wrist = suite.cameras["wrist"]
+        # Observations are assembled here on demand (render / proprio / privileged), and success
+        # comes from the task's own evaluate() in `info`: ManiSkill's per-step observation and
+        # dense reward would be computed and thrown away (about 1.7 of 8 ms a step).
         self._env = task_class(task)(
-            obs_mode="state_dict",
+            obs_mode="none",
+            reward_mode="none",
             control_mode=spec.control_mode,
             robot_uids=ROBOT_UID,
             render_mode=None,
