@@ -95,11 +95,12 @@ class Ridge:
         return out
 
     def sample_errors(
-        self, x: np.ndarray, y: np.ndarray, lam: float
+        self, x: np.ndarray, y: np.ndarray, lam: float, projected: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per row of an eval set: (squared error at lambda, squared deviation from the training
-        mean), each summed over the output columns, so that R^2 = 1 - sum(sse) / sum(sst)."""
-        scaled = self._project(x) / (self.eigvals + lam)
+        mean), each summed over the output columns, so that R^2 = 1 - sum(sse) / sum(sst).
+        `projected` is `_project(x)` when the caller already has it."""
+        scaled = (self._project(x) if projected is None else projected) / (self.eigvals + lam)
         y = np.asarray(y)
         y = y[:, None] if y.ndim == 1 else y
         sse, sst = np.zeros(len(y)), np.zeros(len(y))
@@ -109,10 +110,17 @@ class Ridge:
             sst += np.square(yc).sum(1)
         return sse, sst
 
-    def r2(self, evals: list[tuple[np.ndarray, np.ndarray]], lambdas: np.ndarray) -> np.ndarray:
+    def r2(
+        self,
+        evals: list[tuple[np.ndarray, np.ndarray]],
+        lambdas: np.ndarray,
+        projected: list[np.ndarray] | None = None,
+    ) -> np.ndarray:
         """[len(evals), len(lambdas)]: R^2 = 1 - SSE/SST of each eval set (x, y) at each lambda,
-        SST taken about the training mean, pooled over all output columns."""
-        projected = [self._project(x) for x, _ in evals]
+        SST taken about the training mean, pooled over all output columns. `projected` holds
+        `_project(x)` of each eval set when the caller already has them."""
+        if projected is None:
+            projected = [self._project(x) for x, _ in evals]
         r = len(self.eigvals)
         p = np.zeros((r, r))
         g = [np.zeros(r) for _ in evals]
@@ -161,11 +169,13 @@ def probe(
     `test_groups` (one episode id per test row) adds the interval: test rows of one episode are
     not independent, so whole episodes are resampled (the fitted probe stays fixed)."""
     model = Ridge.fit(*train)
-    scores = model.r2([val, test], lambdas)
+    # Projecting onto the training basis is the costly part for wide inputs: done once per set.
+    projected = [model._project(val[0]), model._project(test[0])]
+    scores = model.r2([val, test], lambdas, projected)
     best = int(np.nanargmax(scores[0]))
     ci = None
     if test_groups is not None:
-        sse, sst = model.sample_errors(*test, float(lambdas[best]))
+        sse, sst = model.sample_errors(*test, float(lambdas[best]), projected[1])
         ci = episode_bootstrap_r2(sse, sst, test_groups)
     return ProbeResult(
         float(scores[1, best]), float(scores[0, best]), float(lambdas[best]), model.dual, ci
