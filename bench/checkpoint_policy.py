@@ -18,7 +18,7 @@ from safetensors.torch import load_file
 from bench.errors import UserError
 from bench.policy import Observation
 from models.config import ModelConfigError, PolicyConfig
-from models.policy import ArpsPolicy
+from models.registry import build_policy
 
 VIEWS = ("third_person", "wrist")
 
@@ -40,13 +40,14 @@ class CheckpointPolicy:
             self.cfg = PolicyConfig.from_dict(config["model"]).validate()
         except (ModelConfigError, TypeError) as err:
             raise UserError(f"{self.path / 'config.json'}: model: {err}") from None
-        self.name = f"{self.cfg.interface}:{self.path.name}"
-        self.model = ArpsPolicy(self.cfg, inference_only=True)
+        kind = self.cfg.interface if self.cfg.architecture == "arps" else self.cfg.architecture
+        self.name = f"{kind}:{self.path.name}"
+        self.model = build_policy(self.cfg, inference_only=True)
         self.model.load_state_dict(load_file(str(weights), device=device), strict=True)
         self.model.to(device).eval()
         # The predictive state Z_t of the last query ([M, C]; ARPS only), for recordings.
         self.last_state: np.ndarray | None = None
-        if self.cfg.interface == "arps":
+        if self.cfg.architecture == "arps" and self.cfg.interface == "arps":
             self.model.interface.register_forward_hook(self._keep_state)
         norm = config["normalization"]
         self.low = np.asarray(norm["action_low"], np.float32)

@@ -20,6 +20,7 @@ TRAIN_FIELDS = (
     "warmup_frac",
     "weight_decay",
     "grad_clip",
+    "augment_shift",
     "seed",
     "threads",
     "ckpt_every",

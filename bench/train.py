@@ -33,10 +33,11 @@ from typing import Any, get_type_hints
 import torch
 from safetensors.torch import load_file, save_file
 
+from bench.augment import random_shift
 from bench.errors import ConfigError, UserError
 from bench.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
-from models.policy import ArpsPolicy
+from models.registry import build_policy
 
 ADAM_BETAS = (0.9, 0.95)
 CHECKPOINT_FORMAT = "arps-bench-checkpoint/1"
@@ -63,6 +64,9 @@ class TrainConfig:
     """AdamW decoupled weight decay on matrices (not on biases or norms)."""
     grad_clip: float = 1.0
     """Global gradient-norm clip; 0 disables it."""
+    augment_shift: float = 0.0625
+    """Random-shift augmentation of the training frames, as a fraction of the image side (4 px at
+    64 px); each view of a window is shifted once for all its frames. 0 disables it."""
     seed: int = 0
     """Seed of the initialisation, the batch order and every noise draw."""
     threads: int = 1
@@ -111,6 +115,10 @@ class TrainConfig:
             raise ModelConfigError("lr", f"expected > 0, got {self.lr}")
         if not 0 <= self.warmup_frac < 1:
             raise ModelConfigError("warmup_frac", f"expected in [0, 1), got {self.warmup_frac}")
+        if not 0 <= self.augment_shift < 0.5:
+            raise ModelConfigError(
+                "augment_shift", f"expected a fraction in [0, 0.5), got {self.augment_shift}"
+            )
         if self.weight_decay < 0 or self.grad_clip < 0:
             field = "weight_decay" if self.weight_decay < 0 else "grad_clip"
             raise ModelConfigError(field, "expected >= 0")
@@ -354,7 +362,7 @@ class Trainer:
         self.model_cfg = fitted_model_config(cfg.model, sample, teacher_dim)
         self.image_size = list(sample["frames"].shape[-3:-1])
         torch.manual_seed(cfg.seed)
-        self.model = ArpsPolicy(self.model_cfg)
+        self.model = build_policy(self.model_cfg)
         self.optimizer = make_optimizer(self.model, cfg)
         self._perms: dict[int, torch.Tensor] = {}
 
@@ -378,6 +386,8 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = self.lr_at(step)
         batch = collate([self.dataset[i] for i in self.batch_indices(step)])
+        pad = round(self.cfg.augment_shift * self.image_size[0])
+        batch["frames"] = random_shift(batch["frames"], pad, _generator(self.cfg.seed, "aug", step))
         self.model.train()
         terms = self.model.compute_loss(batch, _generator(self.cfg.seed, "noise", step))
         self.optimizer.zero_grad(set_to_none=True)
@@ -447,8 +457,8 @@ def fitted_model_config(model: PolicyConfig, sample: dict, teacher_dim: int) -> 
                 f"dataset: teacher targets are {tuple(teacher.shape)}, "
                 f"expected [3, 128, {teacher_dim}]"
             )
-        return replace(model, teacher_dim=teacher_dim)
-    return model
+        return replace(model, teacher_dim=teacher_dim, image_size=int(h))
+    return replace(model, image_size=int(h))
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:

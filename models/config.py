@@ -14,12 +14,15 @@ TOKENS_PER_TIME = GRID_ROWS * GRID_COLS_PER_VIEW * NUM_VIEWS  # 128 = teacher po
 NUM_LATENT_TIMES = 3  # current (s0), h=1 (s1..s4), h=2 (s5..s8)
 
 INTERFACES = ("arps", "jepa_dense", "fast_wam")
+STEMS = ("conv", "dct")
+ARCHITECTURES = ("arps", "conv_bc")
 FUTURE_TARGETS = {"both": (1, 2), "near": (1,), "present": (0,)}
 STATE_LOSSES = ("both", "abs", "delta", "none")
 POSITIVE_INT_FIELDS = (
     "width", "head_dim", "video_layers", "latent_dim", "dct_keep", "num_state_tokens",
     "state_width", "predictor_blocks", "head_width", "action_width", "action_layers", "chunk",
-    "action_dim", "proprio_dim", "flow_steps", "text_dim",
+    "action_dim", "proprio_dim", "flow_steps", "text_dim", "stem_channels", "image_size",
+    "bc_keypoints", "bc_hidden",
 )  # fmt: skip
 
 
@@ -35,6 +38,17 @@ class ModelConfigError(ValueError):
 class PolicyConfig:
     """Architecture and loss switches of an ARPS-family policy (one switch per ablation axis)."""
 
+    architecture: str = "arps"
+    """Policy family by registry name (`models.registry.POLICIES`): `arps` (the world-action
+    model: video expert, interface, flow-matching action expert) or `conv_bc` (the plain
+    convolutional behaviour-cloning baseline; see `models.conv_bc`)."""
+    blind: bool = False
+    """`conv_bc` only: build no image encoder, so the policy sees proprio and the instruction
+    only (the blind control)."""
+    bc_keypoints: int = 32
+    """`conv_bc` only: spatial-softmax keypoints per view."""
+    bc_hidden: int = 256
+    """`conv_bc` only: width of the MLP that maps features to the action chunk."""
     interface: str = "arps"
     """How the action expert reads the video expert: `arps` (predictive state Z_t), `jepa_dense`
     (dense H_t^l as action context and as the heads' input) or `fast_wam` (dense first-frame
@@ -51,6 +65,15 @@ class PolicyConfig:
     """Layer l (1-based) whose first-frame hidden tokens H_t^l feed the predictor; the video
     expert stops there at inference. The report's default is half depth (15 of 30). The
     Fast-WAM-style interface reads layer L whatever this is."""
+    stem: str = "conv"
+    """How the video expert embeds the current frame: `conv` (a learned convolutional stem per
+    view on the pixels, added to the linear embedding of the frame's latent tokens) or `dct`
+    (the linear embedding of the fixed DCT latent tokens only)."""
+    stem_channels: int = 16
+    """Channels of the convolutional stem's first layer (doubling per stride-2 layer, capped at
+    the width)."""
+    image_size: int = 64
+    """Side of the square camera images; read from the dataset at training time."""
     latent_dim: int = 48
     """Channels of a latent token: 3 colour channels x dct_keep^2 low-frequency DCT coefficients."""
     dct_keep: int = 4
@@ -144,6 +167,18 @@ class PolicyConfig:
     def validate(self) -> PolicyConfig:
         """Raises ModelConfigError naming the first invalid field; returns self."""
         _check(self.interface in INTERFACES, "interface", f"expected one of {INTERFACES}")
+        _check(
+            self.architecture in ARCHITECTURES,
+            "architecture",
+            f"expected one of {ARCHITECTURES}, got {self.architecture!r}",
+        )
+        _check(self.stem in STEMS, "stem", f"expected one of {STEMS}, got {self.stem!r}")
+        side = self.image_size // GRID_ROWS
+        _check(
+            self.stem != "conv" or (self.image_size % GRID_ROWS == 0 and side & (side - 1) == 0),
+            "image_size",
+            f"the conv stem needs 8 x a power of two (64, 128, ...), got {self.image_size}",
+        )
         for name in POSITIVE_INT_FIELDS:
             value = getattr(self, name)
             _check(
@@ -202,6 +237,14 @@ class PolicyConfig:
         return self
 
     def _validate_combinations(self) -> None:
+        if self.blind and self.architecture != "conv_bc":
+            raise ModelConfigError(
+                "blind", f"the blind control is a conv_bc switch (architecture is {self.architecture})"
+            )
+        if self.architecture == "conv_bc" and self.uses_teacher:
+            raise ModelConfigError(
+                "teacher", f"conv_bc has no decoding heads; teacher={self.teacher} needs arps"
+            )
         if not self.uses_teacher and self.state_loss not in ("both", "none"):
             raise ModelConfigError(
                 "state_loss",

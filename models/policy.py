@@ -25,7 +25,7 @@ from models.config import ModelConfigError, PolicyConfig
 from models.heads import DecodingHeads, rep_loss, state_targets
 from models.state_predictor import StatePredictor
 from models.text import build_text_encoder
-from models.tokenizer import DCTTokenizer
+from models.tokenizer import DCTTokenizer, to_unit_range
 from models.video_expert import VideoExpert
 
 Timer = Callable[[str], AbstractContextManager[None]]
@@ -107,8 +107,10 @@ class ArpsPolicy(nn.Module):
         """Every loss term of one training batch (the WindowDataset contract); `loss` is the
         weighted total: w_video L_video + lambda_act L_act + L_state."""
         cfg, dev = self.cfg, self.device
+        frames = batch["frames"].to(dev)
         with torch.no_grad():
-            latents = self.tokenizer.encode_window(batch["frames"].to(dev))
+            latents = self.tokenizer.encode_window(frames)
+        image = to_unit_range(frames[:, 0])
         text = self.embed_text(batch["instruction"])
         terms: dict[str, torch.Tensor] = {}
         if cfg.video_loss_weight > 0:
@@ -116,11 +118,16 @@ class ArpsPolicy(nn.Module):
             t = flow.sample_times(future.shape[0], cfg.time_shift, generator).to(dev)
             noise = torch.randn(future.shape, generator=generator).to(dev)
             h, velocity = self.video.forward_train(
-                latents[:, 0], flow.noisy_sample(future, noise, t), t, text, cfg.feature_layer
+                latents[:, 0],
+                flow.noisy_sample(future, noise, t),
+                t,
+                text,
+                cfg.feature_layer,
+                image,
             )
             terms["video"] = F.mse_loss(velocity, flow.velocity_target(future, noise))
         else:  # No video loss: future tokens cannot reach H_t, so they are not run at all.
-            h = self.video.encode_current(latents[:, 0], text, cfg.feature_layer)
+            h = self.video.encode_current(latents[:, 0], text, cfg.feature_layer, image)
         features, memories = self.interface(h)
         kvs = self.action.context(text, batch["proprio"].to(dev), features)
         terms["action"] = self.action.loss(
@@ -178,10 +185,11 @@ class ArpsPolicy(nn.Module):
         cfg, dev = self.cfg, self.device
         stage = timer or (lambda _name: nullcontext())
         with stage("latent_encoding"):
-            current = self.tokenizer.encode_current(frames.to(dev))
+            image = to_unit_range(frames.to(dev))
+            current = self.tokenizer.tokenize(image)
             text = self.embed_text(instructions)
         with stage("video_prefill"):
-            h = self.video.encode_current(current, text, cfg.feature_layer)
+            h = self.video.encode_current(current, text, cfg.feature_layer, image)
         with stage("state_predictor"):
             features, _ = self.interface(h)
         with stage("action_denoising"):
@@ -191,6 +199,19 @@ class ArpsPolicy(nn.Module):
                 noise = torch.randn(shape, generator=generator)
             chunk = self.action.sample(kvs, noise.to(dev))
         return chunk.clamp(-1.0, 1.0)
+
+    @torch.no_grad()
+    def context_features(
+        self, frames: torch.Tensor, proprio: torch.Tensor, instructions: Sequence[str]
+    ) -> torch.Tensor:
+        """The visual context the action expert reads (Z_t for ARPS, the dense tokens for the
+        dense interfaces) for uint8 frames [B, 2, H, W, 3]; proprio is not part of it."""
+        image = to_unit_range(frames.to(self.device))
+        current = self.tokenizer.tokenize(image)
+        h = self.video.encode_current(
+            current, self.embed_text(instructions), self.cfg.feature_layer, image
+        )
+        return self.interface(h)[0]
 
     def inference_state_dict(self) -> dict[str, torch.Tensor]:
         """The parameters inference uses (what `ArpsPolicy(cfg, inference_only=True)` holds)."""

@@ -13,6 +13,7 @@ from torch import nn
 
 from models.blocks import SelfBlock, TimeEmbedding
 from models.config import NUM_LATENT_TIMES, TOKENS_PER_TIME, PolicyConfig
+from models.stem import ConvStem
 
 TEXT_TOKENS = 1
 PREFIX = TEXT_TOKENS + TOKENS_PER_TIME  # tokens of the clean first frame: instruction + current
@@ -27,6 +28,9 @@ class VideoExpert(nn.Module):
         self.cfg = cfg
         w = cfg.width
         self.latent_in = nn.Linear(cfg.latent_dim, w)
+        self.stem = (
+            ConvStem(w, cfg.image_size, cfg.stem_channels) if cfg.stem == "conv" else None
+        )
         self.text_in = nn.Linear(cfg.text_dim, w)
         self.pos = nn.Parameter(torch.randn(TOKENS_PER_TIME, w) * 0.02)
         self.time_slot = nn.Parameter(torch.randn(NUM_LATENT_TIMES, w) * 0.02)
@@ -39,18 +43,23 @@ class VideoExpert(nn.Module):
             self.out_norm = nn.LayerNorm(w)
             self.out_proj = nn.Linear(w, cfg.latent_dim)
 
-    def _prefix(self, current: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+    def _prefix(
+        self, current: torch.Tensor, text: torch.Tensor, image: torch.Tensor
+    ) -> torch.Tensor:
         tokens = self.latent_in(current) + self.pos + self.time_slot[0]
+        if self.stem is not None:
+            tokens = tokens + self.stem(image)
         return torch.cat([self.text_in(text)[:, None], tokens], dim=1)
 
     def encode_current(
-        self, current: torch.Tensor, text: torch.Tensor, layers: int
+        self, current: torch.Tensor, text: torch.Tensor, layers: int, image: torch.Tensor
     ) -> torch.Tensor:
-        """Hidden states of the current latent tokens after `layers` blocks, running nothing
-        else. current: [B, 128, C]; text: [B, text_dim] -> [B, 128, width]."""
+        """Hidden states of the current tokens after `layers` blocks, running nothing else.
+        current: latents [B, 128, C]; image: the same frame, float [B, 2, H, W, 3] in [-1, 1]
+        (read by the conv stem); text: [B, text_dim] -> [B, 128, width]."""
         if not 1 <= layers <= len(self.blocks):
             raise ValueError(f"layers: expected 1..{len(self.blocks)}, got {layers}")
-        x = self._prefix(current, text)
+        x = self._prefix(current, text, image)
         for block in self.blocks[:layers]:
             x = block(x)
         return x[:, TEXT_TOKENS:]
@@ -62,11 +71,13 @@ class VideoExpert(nn.Module):
         flow_t: torch.Tensor,
         text: torch.Tensor,
         capture_layer: int,
+        image: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Full-depth pass over the whole clip.
 
         Args:
             current: clean current latent [B, 128, C].
+            image: the current frame, float [B, 2, H, W, 3] in [-1, 1] (for the conv stem).
             future_noisy: noised future latents [B, 2 * 128, C] (h=1 then h=2).
             flow_t: flow time of each sample [B].
             text: instruction embedding [B, text_dim].
@@ -79,7 +90,7 @@ class VideoExpert(nn.Module):
         slots = self.time_slot[1:].repeat_interleave(TOKENS_PER_TIME, dim=0)
         future = self.latent_in(future_noisy) + self.pos.repeat(2, 1) + slots
         future = future + self.flow_time(flow_t)[:, None]
-        x = torch.cat([self._prefix(current, text), future], dim=1)
+        x = torch.cat([self._prefix(current, text, image), future], dim=1)
         captured = None
         for index, block in enumerate(self.blocks, start=1):
             x = block(x, prefix=PREFIX)  # the first-frame-causal mask

@@ -26,6 +26,7 @@ TINY = dict(
     action_layers=2,
     predictor_blocks=2,
     text_dim=32,
+    image_size=32,
 )
 TEACHER_DIM = 12
 
@@ -117,13 +118,14 @@ def test_first_frame_causal_mask_keeps_current_features_independent_of_the_futur
     torch.manual_seed(0)
     model = ArpsPolicy(tiny()).eval()
     cur, text = torch.randn(2, 128, 48), torch.randn(2, 32)
+    image = torch.rand(2, 2, 32, 32, 3) * 2 - 1
     t = torch.tensor([0.3, 0.8])
-    h_a, v_a = model.video.forward_train(cur, torch.randn(2, 256, 48), t, text, capture_layer=3)
-    h_b, v_b = model.video.forward_train(cur, 5 * torch.randn(2, 256, 48), t.flip(0), text, 3)
+    h_a, v_a = model.video.forward_train(cur, torch.randn(2, 256, 48), t, text, 3, image)
+    h_b, v_b = model.video.forward_train(cur, 5 * torch.randn(2, 256, 48), t.flip(0), text, 3, image)
     torch.testing.assert_close(h_a, h_b)
     assert not torch.allclose(v_a, v_b)  # the future tokens do see the (changed) future
     torch.testing.assert_close(
-        h_a, model.video.encode_current(cur, text, layers=3), atol=1e-5, rtol=1e-5
+        h_a, model.video.encode_current(cur, text, 3, image), atol=1e-5, rtol=1e-5
     )
 
 

@@ -15,7 +15,9 @@ def count(module: torch.nn.Module) -> int:
 
 
 def test_paper_profile_has_the_reports_sizes_and_runs_on_the_meta_device() -> None:
-    cfg = dataclasses.replace(resolve_config("paper").model, teacher="vjepa2", teacher_dim=1024)
+    cfg = dataclasses.replace(
+        resolve_config("paper").model, teacher="vjepa2", teacher_dim=1024, image_size=256
+    )
     assert (cfg.width, cfg.video_layers, cfg.extract_layer, cfg.width // cfg.head_dim) == (
         3072,
         30,
@@ -43,7 +45,9 @@ def test_paper_profile_has_the_reports_sizes_and_runs_on_the_meta_device() -> No
         terms = model.compute_loss(batch)
         assert {"video", "action", "state", "state_h1_abs", "state_h2_delta"} <= set(terms)
         assert all(t.shape == () for t in terms.values())
-        h = model.video.encode_current(torch.zeros(b, 128, 48), torch.zeros(b, 256), 15)
+        h = model.video.encode_current(
+            torch.zeros(b, 128, 48), torch.zeros(b, 256), 15, torch.zeros(b, 2, size, size, 3)
+        )
         assert h.shape == (b, 128, 3072)
         z, _ = model.interface(h)
         assert z.shape == (b, 32, 1024)
