@@ -365,6 +365,7 @@ def _markdown(table: pd.DataFrame, notes: list[str]) -> str:
 
     lines = ["# Representation diagnostics", ""] + [f"- {n}" for n in notes] + [""]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+
     def value(row: pd.Series, col: str) -> str:
         if col == "95% CI":
             return f"[{row['r2_test_lo']:.3f}, {row['r2_test_hi']:.3f}]"

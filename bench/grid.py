@@ -18,6 +18,7 @@ from typing import Any
 
 from bench.errors import ConfigError
 from bench.schema import Checker, join, read_yaml
+from models.config import ARCHITECTURES, STEMS
 
 INTERFACES = ("arps", "jepa_dense", "fast_wam")
 OFFLINE_TEACHERS = ("jepa-mini", "dino-mini", "geom-mini")  # trained here from the demos
@@ -67,6 +68,9 @@ SWITCHES: dict[str, Callable[[Checker, Any, str], Any]] = {
     "state_loss": _choice(STATE_LOSSES),
     "detach_predictor_input": lambda c, v, p: c.boolean(v, p),
     "video_loss_weight": _weight,
+    "architecture": _choice(ARCHITECTURES),
+    "blind": lambda c, v, p: c.boolean(v, p),
+    "stem": _choice(STEMS),
 }
 
 

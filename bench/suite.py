@@ -509,11 +509,17 @@ def describe_levels(path: str | Path) -> str:
     for cat in suite.categories.values():
         by_level = {lv.level: lv.params for lv in cat.levels}
         for name, spec in PARAMS[cat.name].items():
-            allowed = (f"{spec.lo:g}..{spec.hi:g}" if spec.kind in ("number", "integer")
-                       else "true/false" if spec.kind == "bool" else " / ".join(spec.choices))
+            allowed = (
+                f"{spec.lo:g}..{spec.hi:g}"
+                if spec.kind in ("number", "integer")
+                else "true/false"
+                if spec.kind == "bool"
+                else " / ".join(spec.choices)
+            )
             cells = [_fmt(by_level.get(n, {}).get(name, "")) for n in levels]
-            lines.append(f"| {cat.name} | `{name}` | {allowed} | {spec.doc} | "
-                         + " | ".join(cells) + " |")
+            lines.append(
+                f"| {cat.name} | `{name}` | {allowed} | {spec.doc} | " + " | ".join(cells) + " |"
+            )
     return "\n".join(lines)
 
 

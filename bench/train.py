@@ -265,6 +265,10 @@ def train(
 
         cache = TeacherCache.open(data_dir, cfg.model.teacher)
     dataset = WindowDataset(data_dir, split="train", teacher=cache)
+    try:
+        probe = WindowDataset(data_dir, split="val")
+    except UserError:  # a dataset too small for a validation split
+        probe = None
     return fit(
         cfg,
         dataset,
@@ -274,6 +278,7 @@ def train(
         data_info={"data_dir": str(Path(data_dir).resolve()), "windows": len(dataset)},
         progress=progress,
         on_step=on_step,
+        probe=probe,
     )
 
 
@@ -298,8 +303,13 @@ def fit(
     data_info: dict[str, Any] | None = None,
     progress: bool = True,
     on_step: Callable[[int], None] | None = None,
+    probe: Any = None,
 ) -> Path:
-    """The loop of `train` on any dataset with the WindowDataset contract (`len`, `ds[i]`)."""
+    """The loop of `train` on any dataset with the WindowDataset contract (`len`, `ds[i]`).
+
+    With `probe` (held-out windows), the input sensitivity of the model
+    (`bench.analysis.sensitivity`) is measured at every snapshot and at the end, and appended
+    to `sensitivity.jsonl`."""
     out_dir = Path(out_dir)
     if _finished(out_dir, cfg):
         return out_dir
@@ -329,6 +339,7 @@ def fit(
             trainer.save_state(out_dir / "train_state.safetensors", done)
         if cfg.snapshot_every and done % cfg.snapshot_every == 0:
             _save_snapshot(trainer, out_dir, done)
+            _log_sensitivity(trainer, probe, out_dir, done)
         if bar is not None:
             bar.update(1)
         if on_step is not None:
@@ -337,6 +348,8 @@ def fit(
         bar.close()
     wall = time.perf_counter() - t_run
     trained = cfg.steps - start
+    if trained and not (cfg.snapshot_every and cfg.steps % cfg.snapshot_every == 0):
+        _log_sensitivity(trainer, probe, out_dir, cfg.steps)
     _save_atomic(trainer.model.inference_state_dict(), out_dir / "model.safetensors", {})
     summary = {
         "steps": cfg.steps,
@@ -600,6 +613,32 @@ def _generator(seed: int, stream: str, index: int) -> torch.Generator:
     """An independent random stream per (seed, purpose, step or epoch)."""
     digest = hashlib.blake2b(f"{seed}/{stream}/{index}".encode(), digest_size=8).digest()
     return torch.Generator().manual_seed(int.from_bytes(digest, "little") >> 1)
+
+
+PROBE_WINDOWS = 128
+
+
+def _log_sensitivity(trainer: Trainer, probe: Any, out_dir: Path, step: int) -> None:
+    """Appends the model's input sensitivity on `probe` windows to sensitivity.jsonl."""
+    if probe is None or len(probe) < 2:
+        return
+    from bench.analysis.sensitivity import draw_windows, measure
+
+    report = measure(trainer.model, draw_windows(probe, PROBE_WINDOWS, trainer.cfg.seed))
+    path = out_dir / "sensitivity.jsonl"
+    rows = path.read_text().splitlines() if path.is_file() else []
+    kept = [r for r in rows if r.strip() and _row_step(r) < step]  # a resume recomputes the rest
+    kept.append(json.dumps({"step": step, **report.to_dict()}))
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(r + "\n" for r in kept))
+    os.replace(tmp, path)
+
+
+def _row_step(line: str) -> int:
+    try:
+        return int(json.loads(line).get("step", 0))
+    except ValueError:
+        return 1 << 62  # a line cut by a kill: dropped
 
 
 def _save_snapshot(trainer: Trainer, out_dir: Path, step: int) -> Path:

@@ -16,6 +16,7 @@ NUM_LATENT_TIMES = 3  # current (s0), h=1 (s1..s4), h=2 (s5..s8)
 INTERFACES = ("arps", "jepa_dense", "fast_wam")
 STEMS = ("conv", "dct")
 ARCHITECTURES = ("arps", "conv_bc")
+ACTION_CONDITIONINGS = ("global", "tokens")
 FUTURE_TARGETS = {"both": (1, 2), "near": (1,), "present": (0,)}
 STATE_LOSSES = ("both", "abs", "delta", "none")
 POSITIVE_INT_FIELDS = (
@@ -108,6 +109,10 @@ class PolicyConfig:
     detach_predictor_input: bool = False
     """Stop gradients from the predictor (and so from the action and state losses) into the video
     expert: H_t^l is detached before the predictor reads it."""
+    action_conditioning: str = "global"
+    """How instruction and proprio reach the action expert: `global` (fused into every action
+    token with the flow time; the cross-attention reads the visual features only) or `tokens`
+    (two context tokens beside the features)."""
     action_width: int = 64
     """Hidden width of the action expert."""
     action_layers: int = 4
@@ -118,6 +123,10 @@ class PolicyConfig:
     """A, the action width (pd_ee_delta_pos: dx, dy, dz, gripper)."""
     proprio_dim: int = 15
     """P, the proprioception width."""
+    flow_prediction: str = "x0"
+    """What both flow-matching networks output: `x0` (the clean action chunk / future latents,
+    turned into a velocity by the sampler) or `velocity` (noise - x0, as in pi0 and Wan); see
+    `models.flow`."""
     flow_steps: int = 10
     """Euler steps of the action denoiser at inference."""
     time_shift: float = 5.0
@@ -171,6 +180,16 @@ class PolicyConfig:
             self.architecture in ARCHITECTURES,
             "architecture",
             f"expected one of {ARCHITECTURES}, got {self.architecture!r}",
+        )
+        _check(
+            self.action_conditioning in ACTION_CONDITIONINGS,
+            "action_conditioning",
+            f"expected one of {ACTION_CONDITIONINGS}, got {self.action_conditioning!r}",
+        )
+        _check(
+            self.flow_prediction in ("x0", "velocity"),
+            "flow_prediction",
+            f"expected x0 or velocity, got {self.flow_prediction!r}",
         )
         _check(self.stem in STEMS, "stem", f"expected one of {STEMS}, got {self.stem!r}")
         side = self.image_size // GRID_ROWS
@@ -239,7 +258,8 @@ class PolicyConfig:
     def _validate_combinations(self) -> None:
         if self.blind and self.architecture != "conv_bc":
             raise ModelConfigError(
-                "blind", f"the blind control is a conv_bc switch (architecture is {self.architecture})"
+                "blind",
+                f"the blind control is a conv_bc switch (architecture is {self.architecture})",
             )
         if self.architecture == "conv_bc" and self.uses_teacher:
             raise ModelConfigError(

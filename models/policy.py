@@ -117,7 +117,7 @@ class ArpsPolicy(nn.Module):
             future = latents[:, 1:].flatten(1, 2)
             t = flow.sample_times(future.shape[0], cfg.time_shift, generator).to(dev)
             noise = torch.randn(future.shape, generator=generator).to(dev)
-            h, velocity = self.video.forward_train(
+            h, velocity = self.video.forward_train(  # velocity or clean future, by prediction
                 latents[:, 0],
                 flow.noisy_sample(future, noise, t),
                 t,
@@ -125,7 +125,8 @@ class ArpsPolicy(nn.Module):
                 cfg.feature_layer,
                 image,
             )
-            terms["video"] = F.mse_loss(velocity, flow.velocity_target(future, noise))
+            target = flow.training_target(future, noise, cfg.flow_prediction)
+            terms["video"] = F.mse_loss(velocity, target)
         else:  # No video loss: future tokens cannot reach H_t, so they are not run at all.
             h = self.video.encode_current(latents[:, 0], text, cfg.feature_layer, image)
         features, memories = self.interface(h)

@@ -17,7 +17,10 @@ class StatePredictor(nn.Module):
         self.horizons = cfg.horizons
         self.per_horizon = cfg.num_state_tokens // len(cfg.horizons)
         sw = cfg.state_width
-        self.queries = nn.Parameter(torch.randn(cfg.num_state_tokens, sw) * 0.02)
+        # Unit scale, like the horizon embedding they are added to: at 0.02 the M queries of a
+        # horizon start as near-copies of e_h, attend identically and stay near-identical, so
+        # Z_t begins as one pooled vector per horizon instead of M distinct reads of H_t.
+        self.queries = nn.Parameter(torch.randn(cfg.num_state_tokens, sw))
         self.horizon_embed = nn.Embedding(NUM_LATENT_TIMES, sw)  # e_h for h in {0, 1, 2}
         self.register_buffer(
             "query_horizon",

@@ -8,15 +8,34 @@ inference the future tokens are therefore simply omitted, and only layers 1..l r
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from models.blocks import SelfBlock, TimeEmbedding
-from models.config import NUM_LATENT_TIMES, TOKENS_PER_TIME, PolicyConfig
+from models.config import GRID_COLS_PER_VIEW, NUM_LATENT_TIMES, TOKENS_PER_TIME, PolicyConfig
 from models.stem import ConvStem
 
 TEXT_TOKENS = 1
 PREFIX = TEXT_TOKENS + TOKENS_PER_TIME  # tokens of the clean first frame: instruction + current
+
+
+def grid_code(width: int) -> torch.Tensor:
+    """[128, width] 2-D sin-cos code (MAE-style) of each token's row and column in the 8 x 16
+    grid of both views, half the channels per axis, unit RMS."""
+    rows = torch.arange(TOKENS_PER_TIME) // (2 * GRID_COLS_PER_VIEW)
+    cols = torch.arange(TOKENS_PER_TIME) % (2 * GRID_COLS_PER_VIEW)
+    half = width // 2
+    out = []
+    for coord, n in ((rows, half), (cols, width - half)):
+        freqs = 1.0 / (16.0 ** (torch.arange(n // 2) / max(1, n // 2)))
+        angle = coord.float()[:, None] * freqs[None] * (math.pi / 2)
+        code = torch.cat([torch.sin(angle), torch.cos(angle)], dim=-1)
+        out.append(F.pad(code, (0, n - code.shape[1])))
+    code = torch.cat(out, dim=-1)
+    return code / code.square().mean().sqrt()
 
 
 class VideoExpert(nn.Module):
@@ -28,10 +47,13 @@ class VideoExpert(nn.Module):
         self.cfg = cfg
         w = cfg.width
         self.latent_in = nn.Linear(cfg.latent_dim, w)
-        self.stem = (
-            ConvStem(w, cfg.image_size, cfg.stem_channels) if cfg.stem == "conv" else None
-        )
+        self.stem = ConvStem(w, cfg.image_size, cfg.stem_channels) if cfg.stem == "conv" else None
         self.text_in = nn.Linear(cfg.text_dim, w)
+        # Where a token sits must be as legible as what it shows: a fixed 2-D sin-cos code of
+        # its (row, column) in the 8 x 16 grid at unit scale, plus a learned correction. With the
+        # learned part alone (initialised at 0.02 beside content of scale ~1) attention could
+        # read *whether* the cube is seen long before it could read *where*.
+        self.register_buffer("grid_code", grid_code(w), persistent=False)
         self.pos = nn.Parameter(torch.randn(TOKENS_PER_TIME, w) * 0.02)
         self.time_slot = nn.Parameter(torch.randn(NUM_LATENT_TIMES, w) * 0.02)
         depth = cfg.feature_layer if inference_only else cfg.video_layers
@@ -46,7 +68,7 @@ class VideoExpert(nn.Module):
     def _prefix(
         self, current: torch.Tensor, text: torch.Tensor, image: torch.Tensor
     ) -> torch.Tensor:
-        tokens = self.latent_in(current) + self.pos + self.time_slot[0]
+        tokens = self.latent_in(current) + self.grid_code + self.pos + self.time_slot[0]
         if self.stem is not None:
             tokens = tokens + self.stem(image)
         return torch.cat([self.text_in(text)[:, None], tokens], dim=1)
@@ -88,7 +110,7 @@ class VideoExpert(nn.Module):
         """
         b = current.shape[0]
         slots = self.time_slot[1:].repeat_interleave(TOKENS_PER_TIME, dim=0)
-        future = self.latent_in(future_noisy) + self.pos.repeat(2, 1) + slots
+        future = self.latent_in(future_noisy) + (self.grid_code + self.pos).repeat(2, 1) + slots
         future = future + self.flow_time(flow_t)[:, None]
         x = torch.cat([self._prefix(current, text, image), future], dim=1)
         captured = None

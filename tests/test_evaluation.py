@@ -55,10 +55,24 @@ class CountingPolicy:
 
 
 def test_expert_succeeds_and_random_fails_in_domain(tmp_path, quick_suite) -> None:
-    expert = evaluate(QUICK, "expert", tmp_path, "oracle", {"axis": "reference"},
-                      categories=["in_domain"], progress=False)
-    rand = evaluate(QUICK, "random", tmp_path, "random", {"axis": "reference"},
-                    categories=["in_domain"], progress=False)
+    expert = evaluate(
+        QUICK,
+        "expert",
+        tmp_path,
+        "oracle",
+        {"axis": "reference"},
+        categories=["in_domain"],
+        progress=False,
+    )
+    rand = evaluate(
+        QUICK,
+        "random",
+        tmp_path,
+        "random",
+        {"axis": "reference"},
+        categories=["in_domain"],
+        progress=False,
+    )
     store = Store(tmp_path)
     e, r = store.episodes_df([expert]), store.episodes_df([rand])
     n = len(quick_suite.in_domain())
@@ -113,10 +127,24 @@ def test_plan_pairs_every_perturbed_variant_with_its_clean_twin(quick_suite) -> 
 
 
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path) -> None:
-    cmd = [sys.executable, "-m", "bench.cli", "eval", str(QUICK), "--policy", "random",
-           "--results", str(tmp_path), "--task", "PushCube-v1", "--workers", "2"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "eval",
+        str(QUICK),
+        "--policy",
+        "random",
+        "--results",
+        str(tmp_path),
+        "--task",
+        "PushCube-v1",
+        "--workers",
+        "2",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     db = tmp_path / "store.sqlite"
     deadline = time.time() + 240
     while time.time() < deadline:
@@ -131,10 +159,12 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path) -> None:
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     with sqlite3.connect(db) as c:
-        before = {r[:2]: r for r in c.execute(
-            "SELECT variant_id, arm, success, steps FROM episodes")}
-    total = len(plan_episodes(__import__("bench.suite").suite.load_suite(QUICK),
-                              tasks=["PushCube-v1"]))
+        before = {
+            r[:2]: r for r in c.execute("SELECT variant_id, arm, success, steps FROM episodes")
+        }
+    total = len(
+        plan_episodes(__import__("bench.suite").suite.load_suite(QUICK), tasks=["PushCube-v1"])
+    )
     assert 3 <= len(before) < total
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -148,8 +178,16 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path) -> None:
 
 
 def test_eval_info_matches_the_store(tmp_path) -> None:
-    run_id = evaluate(QUICK, "random", tmp_path, "random", {"axis": "reference"},
-                      tasks=["PushCube-v1"], categories=["in_domain", "light"], progress=False)
+    run_id = evaluate(
+        QUICK,
+        "random",
+        tmp_path,
+        "random",
+        {"axis": "reference"},
+        tasks=["PushCube-v1"],
+        categories=["in_domain", "light"],
+        progress=False,
+    )
     files = list((tmp_path / "eval").glob("*/eval_info.json"))
     assert len(files) == 1
     info = json.loads(files[0].read_text())

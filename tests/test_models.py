@@ -121,7 +121,9 @@ def test_first_frame_causal_mask_keeps_current_features_independent_of_the_futur
     image = torch.rand(2, 2, 32, 32, 3) * 2 - 1
     t = torch.tensor([0.3, 0.8])
     h_a, v_a = model.video.forward_train(cur, torch.randn(2, 256, 48), t, text, 3, image)
-    h_b, v_b = model.video.forward_train(cur, 5 * torch.randn(2, 256, 48), t.flip(0), text, 3, image)
+    h_b, v_b = model.video.forward_train(
+        cur, 5 * torch.randn(2, 256, 48), t.flip(0), text, 3, image
+    )
     torch.testing.assert_close(h_a, h_b)
     assert not torch.allclose(v_a, v_b)  # the future tokens do see the (changed) future
     torch.testing.assert_close(

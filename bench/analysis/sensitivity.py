@@ -81,7 +81,9 @@ class SensitivityReport:
             lines.append(f"| {name} | {fig.text()} | {rel.text() if rel else '—'} |")
         if self.context_spread is not None:
             lines.append(f"\ncontext-feature spread across windows: {self.context_spread.text()}")
-        lines.append(f"open-loop MSE of the first {self.steps} actions: {self.open_loop_mse.text()}")
+        lines.append(
+            f"open-loop MSE of the first {self.steps} actions: {self.open_loop_mse.text()}"
+        )
         if self.distinct_instructions < 2:
             lines.append(
                 "(one distinct instruction among the windows: the instruction swap changes "

@@ -91,9 +91,12 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def register_describe(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("describe", help="Markdown table of a suite's levels",
-                       description="Print every perturbation parameter, its allowed range and its "
-                       "value at each level of the suite, as Markdown.")
+    p = sub.add_parser(
+        "describe",
+        help="Markdown table of a suite's levels",
+        description="Print every perturbation parameter, its allowed range and its "
+        "value at each level of the suite, as Markdown.",
+    )
     p.add_argument("suite", help="suite YAML file")
     p.set_defaults(func=cmd_describe)
 

@@ -69,6 +69,11 @@ axes:
 #   products: [[teacher, state_capacity]]
 products: []
 
+# Reference rows trained on the same demonstrations: the plain convolutional BC policy (the
+# floor a world-action model must beat) and its blind control (no images: what proprio and the
+# instruction alone achieve). The table compares every trained row with both.
 baselines:
   - {name: fast_wam, axis: baseline, interface: fast_wam, teacher: none}
+  - {name: conv_bc, axis: reference, architecture: conv_bc, teacher: none}
+  - {name: blind, axis: reference, architecture: conv_bc, blind: true, teacher: none}
   - {name: oracle, axis: reference, policy: expert}   # the scripted expert, no training
