@@ -297,12 +297,14 @@ def episode_key(path: Path) -> str:
     return f"{path.parent.name}/{path.stem}"
 
 
-def read_episode(path: str | Path, images: bool = True) -> dict[str, Any]:
-    """Loads one episode into memory."""
+def read_episode(
+    path: str | Path, images: bool = True, views: tuple[str, ...] | None = None
+) -> dict[str, Any]:
+    """Loads one episode into memory: every stored image stream, or only `views`."""
     with h5py.File(path, "r") as f:
         ep = {k: f[k][()] for k in ("proprio", "ee_pos", "actions")}
         if images:
-            ep.update({k: f[f"obs/{k}"][()] for k in f["obs"]})
+            ep.update({k: f[f"obs/{k}"][()] for k in f["obs"] if views is None or k in views})
         ep["attrs"] = dict(f.attrs)
     return ep
 
@@ -435,7 +437,7 @@ class WindowDataset:
 
     def episode(self, i: int) -> dict[str, Any]:
         if i not in self._episodes:
-            self._episodes[i] = read_episode(self.files[i])
+            self._episodes[i] = read_episode(self.files[i], views=VIEWS)  # no depth
         return self._episodes[i]
 
     def __getitem__(self, idx: int) -> dict[str, Any]:

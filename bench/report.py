@@ -12,12 +12,19 @@ Definitions (the Markdown file repeats them):
   clean twins.
 - Δ vs default is the paired difference over matched episodes (same variant, arm and seed, neither
   an error), with Newcombe's paired interval and the exact McNemar p-value; `*` marks p < 0.05.
+- vs blind is the same paired comparison against the run named `blind` (the convolutional BC
+  baseline without images): a policy whose in-domain success is not significantly above it has
+  not shown that it uses its images, so its name is marked `(≈ blind)`.
+- Under each section the table states the smallest paired difference its sample sizes detect
+  against the default (alpha 0.05 two-sided, power 0.8, Connor's McNemar approximation), so a
+  missing `*` can be read as "no difference" or "too few episodes to tell".
 
 Columns appear for the tasks and categories the store holds episodes of. Rows are grouped by
 the run config's `axis` in the report's order (Fast-WAM `baseline` and the scripted `reference`
 last). The store is read in one covering-index scan that groups every run's episodes by variant,
-arm and seed into bit masks (one bit per run); counts and matched pairs are then vectorised numpy
-and pandas over those groups, never Python loops over episodes.
+arm and seed into bit masks (one bit per run); counts and matched pairs against each reference run
+(default, blind) are then vectorised numpy and pandas over those groups, never Python loops over
+episodes.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +53,9 @@ from bench.reference import (
 from bench.store import IN_DOMAIN, Store
 
 DEFAULT_ROW = "default"
+BLIND_ROW = "blind"  # the image-free control: a policy not above it has not shown it sees
+NEAR_BLIND_MARK = " (≈ blind)"
+BLIND_COLUMNS = {"in_domain": "vs blind (in-domain)", "perturbed": "vs blind (Total)"}
 AXIS_ORDER = (
     "default",
     "teacher",
@@ -61,6 +72,10 @@ GROUPS = ("in_domain", "perturbed", "clean")
 AVERAGE, TOTAL = "average", "total"
 COUNT_COLUMNS = ["n_episodes", "n_valid", "n_success"]
 PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]
+BLIND_PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_blind"]
+_ONLY_REFERENCE = "only_reference"  # the reference-only discordant count before it is renamed
+POWER = 0.8  # the power of the detectable differences the table states
+WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, assumed without pairs
 
 # One scan of the episodes in (variant, arm, seed) order (the episodes_by_variant index, no sort):
 # one row per matched episode group, with bit i of each mask standing for run i of
@@ -101,7 +116,19 @@ class AblationTable:
     default_run_id: str | None
     """The run named `default`, or None when the store has none."""
     notes: list[str] = field(default_factory=list)
-    """Things the reader must know (runs left out, missing default row, ...)."""
+    """Things the reader must know (runs left out, missing default row, ...), the section notes
+    included."""
+    blind_deltas: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """Like `deltas`, against the run named `blind` for every other run, with `only_blind` in
+    place of `only_default` (empty without a blind run)."""
+    blind_run_id: str | None = None
+    """The run named `blind`, or None when the store has none."""
+    near_blind: list[str] = field(default_factory=list)
+    """Names of the runs whose in-domain success is not significantly above the blind control's
+    (matched pairs exist, and p >= 0.05 or Δ <= 0)."""
+    section_notes: dict[str, list[str]] = field(default_factory=dict)
+    """Notes printed under one section: `perturbed` (the main table) or `clean`; the statements
+    of power and the runs marked ≈ blind."""
 
     def columns(self, group: str) -> list[str]:
         """Display columns of one group."""
@@ -235,17 +262,19 @@ def _complete(
     return full.reset_index()
 
 
-def _deltas(pairs: pd.DataFrame) -> pd.DataFrame:
-    """Paired differences, Newcombe intervals and McNemar p-values from summed pair counts."""
+def _deltas(pairs: pd.DataFrame, only_reference: str = "only_default") -> pd.DataFrame:
+    """Paired differences, Newcombe intervals and McNemar p-values from summed pair counts;
+    `only_reference` names the column of pairs only the reference run won."""
     df = pairs.copy()
-    for col in PAIR_COLUMNS:
+    for col in [*PAIR_COLUMNS[:3], only_reference]:
         df[col] = df[col].astype("int64")
     has = df["n_pairs"] > 0
-    df["delta"] = stats.rate(df["only_run"] - df["only_default"], df["n_pairs"])
+    only_ref = df[only_reference]
+    df["delta"] = stats.rate(df["only_run"] - only_ref, df["n_pairs"])
     df["delta_ci_low"], df["delta_ci_high"] = stats.paired_difference_interval(
-        df["both"], df["only_run"], df["only_default"], df["n_pairs"]
+        df["both"], df["only_run"], only_ref, df["n_pairs"]
     )
-    df["p_value"] = np.where(has, stats.mcnemar_exact(df["only_run"], df["only_default"]), np.nan)
+    df["p_value"] = np.where(has, stats.mcnemar_exact(df["only_run"], only_ref), np.nan)
     df["significant"] = has & (df["p_value"] < stats.ALPHA)
     return df
 
@@ -273,19 +302,46 @@ def _long(
     return pd.concat(frames, axis=1).reset_index()
 
 
-def _fetch_counts(
-    store: Store, run_ids: list[str], default_run_id: str | None
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Episode counts per (run, arm, category, task, level) and matched-pair counts per
-    (run, arm, category, task) against the default run (empty without one).
+def _pair_long(
+    groups: pd.DataFrame,
+    chunk: list[str],
+    reference: int,
+    runs: list[int],
+    valid: np.ndarray,
+    won: np.ndarray,
+) -> pd.DataFrame:
+    """Matched-pair counts of the chunk's `runs` against its run `reference` (column indexes into
+    the [rows, runs] bit matrices), summed per (run, arm, category, task)."""
+    paired = valid[:, runs] & valid[:, [reference]]
+    run_won, ref_won = won[:, runs], won[:, [reference]]
+    return _long(
+        groups,
+        [chunk[i] for i in runs],
+        KEYS[:3],
+        n_pairs=paired,
+        both=paired & run_won & ref_won,
+        only_run=paired & run_won & ~ref_won,
+        **{_ONLY_REFERENCE: paired & ~run_won & ref_won},
+    )
 
-    Runs are scanned MASK_BITS at a time (the default in every scan); pairs match on variant,
-    arm and seed, and pair only episodes where neither ended in an error.
+
+def _fetch_counts(
+    store: Store, run_ids: list[str], references: Sequence[str | None]
+) -> tuple[pd.DataFrame, dict[str, pd.DataFrame]]:
+    """Episode counts per (run, arm, category, task, level), and per reference run the
+    matched-pair counts of every other run against it per (run, arm, category, task).
+
+    The references (the default and the blind control; None entries are skipped) lead every
+    scan, so each chunk of MASK_BITS runs pairs its other runs with all of them from the same
+    masks; references are counted, and paired with each other, in the first scan only. Pairs
+    match on variant, arm and seed, and pair only episodes where neither ended in an error. The
+    pair frames have PAIR_COLUMNS with `only_reference` for the reference-only discordant count.
     """
-    others = [r for r in run_ids if r != default_run_id]
-    lead = [default_run_id] if default_run_id is not None else []
+    lead = list(dict.fromkeys(r for r in references if r is not None))
+    others = [r for r in run_ids if r not in lead]
     step = MASK_BITS - len(lead)
-    counts, pairs = [], []
+    counts: list[pd.DataFrame] = []
+    pairs: dict[str, list[pd.DataFrame]] = {ref: [] for ref in lead}
     for start in range(0, max(len(others), 1), step):
         chunk = lead + others[start : start + step]
         groups = store.query_df(_MASKS_SQL, selected_runs=chunk)
@@ -293,7 +349,7 @@ def _fetch_counts(
             continue
         present = _bits(groups["present"], len(chunk))
         valid, won = _bits(groups["valid"], len(chunk)), _bits(groups["won"], len(chunk))
-        first = 0 if start == 0 or not lead else 1  # count the default once
+        first = 0 if start == 0 else len(lead)  # count the references once
         counts.append(
             _long(
                 groups,
@@ -304,35 +360,59 @@ def _fetch_counts(
                 n_success=won[:, first:],
             )
         )
-        if lead and len(chunk) > 1:
-            paired = valid[:, 1:] & valid[:, :1]
-            run_won, default_won = won[:, 1:], won[:, :1]
-            pairs.append(
-                _long(
-                    groups,
-                    chunk[1:],
-                    KEYS[:3],
-                    n_pairs=paired,
-                    both=paired & run_won & default_won,
-                    only_run=paired & run_won & ~default_won,
-                    only_default=paired & ~run_won & default_won,
-                )
-            )
+        for j, ref in enumerate(lead):
+            runs = [i for i in range(first, len(chunk)) if i != j]
+            if runs:
+                pairs[ref].append(_pair_long(groups, chunk, j, runs, valid, won))
     empty_counts = pd.DataFrame(columns=["run_id", *KEYS, *COUNT_COLUMNS])
-    empty_pairs = pd.DataFrame(columns=["run_id", *KEYS[:3], *PAIR_COLUMNS])
+    empty_pairs = pd.DataFrame(columns=["run_id", *KEYS[:3], *PAIR_COLUMNS[:3], _ONLY_REFERENCE])
     return (
         pd.concat(counts, ignore_index=True) if counts else empty_counts,
-        pd.concat(pairs, ignore_index=True) if pairs else empty_pairs,
+        {r: pd.concat(p, ignore_index=True) if p else empty_pairs for r, p in pairs.items()},
     )
+
+
+def _run_named(runs: pd.DataFrame, name: str) -> str | None:
+    """The run id of the run called `name`, or None (select_runs keeps one run per name)."""
+    found = runs.loc[runs["name"] == name, "run_id"]
+    return str(found.iloc[0]) if len(found) else None
+
+
+def _comparison(
+    pairs: pd.DataFrame,
+    names: pd.DataFrame,
+    runs: list[str],
+    table_columns: dict[str, list[str]],
+    only_reference: str,
+) -> pd.DataFrame:
+    """Δ, Newcombe interval and McNemar p of `runs` against one reference run, per table cell;
+    the reference-only discordant count is named `only_reference` (e.g. `only_default`)."""
+    columns = [*PAIR_COLUMNS[:3], only_reference]
+    pairs = pairs.rename(columns={_ONLY_REFERENCE: only_reference})
+    pairs = _complete(_group_frames(pairs, columns), runs, table_columns, columns)
+    return names.merge(_deltas(pairs, only_reference), on="run_id", how="right")
+
+
+def _near_blind(blind_deltas: pd.DataFrame) -> list[str]:
+    """Runs with matched in-domain pairs with the blind control whose in-domain average is not
+    significantly above it (p >= ALPHA or Δ <= 0), in table order."""
+    if blind_deltas.empty:
+        return []
+    avg = blind_deltas[
+        (blind_deltas["group"] == "in_domain")
+        & (blind_deltas["column"] == AVERAGE)
+        & (blind_deltas["n_pairs"] > 0)
+    ]
+    above = avg["significant"] & (avg["delta"] > 0)
+    return list(avg.loc[~above, "name"])
 
 
 def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
     """Aggregates the store into the ablation table of one suite (see the module docstring)."""
     runs, notes = select_runs(store, suite_hash)
     run_ids = list(runs["run_id"])
-    default = runs.loc[runs["name"] == DEFAULT_ROW, "run_id"]
-    default_run_id = str(default.iloc[0]) if len(default) else None
-    counts, pairs = _fetch_counts(store, run_ids, default_run_id)
+    default_run_id, blind_run_id = _run_named(runs, DEFAULT_ROW), _run_named(runs, BLIND_ROW)
+    counts, pairs = _fetch_counts(store, run_ids, [default_run_id, blind_run_id])
     if counts.empty:
         raise UserError(
             f"{store.path}: the {len(run_ids)} run(s) of suite {runs['suite_hash'].iloc[0]} have "
@@ -354,7 +434,6 @@ def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
     levels = perturbed.groupby(["run_id", "category", "level"], as_index=False)[COUNT_COLUMNS].sum()
     levels = names.merge(_with_rates(levels), on="run_id")
 
-    others = [r for r in run_ids if r != default_run_id]
     if default_run_id is None:
         notes.append(
             f"no run named {DEFAULT_ROW!r} among the {len(run_ids)} run(s) of this suite: "
@@ -362,8 +441,28 @@ def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
         )
         deltas = pd.DataFrame(columns=["run_id", "name", "group", "column", *PAIR_COLUMNS])
     else:
-        pairs = _complete(_group_frames(pairs, PAIR_COLUMNS), others, table_columns, PAIR_COLUMNS)
-        deltas = names.merge(_deltas(pairs), on="run_id", how="right")
+        others = [r for r in run_ids if r != default_run_id]
+        deltas = _comparison(pairs[default_run_id], names, others, table_columns, "only_default")
+    if blind_run_id is None:
+        notes.append(
+            f"no run named {BLIND_ROW!r} (the image-free control) among the {len(run_ids)} "
+            "run(s) of this suite: the vs blind columns are left out"
+        )
+        blind_deltas = pd.DataFrame(
+            columns=["run_id", "name", "group", "column", *BLIND_PAIR_COLUMNS]
+        )
+    else:
+        sighted = [r for r in run_ids if r != blind_run_id]
+        blind_deltas = _comparison(pairs[blind_run_id], names, sighted, table_columns, "only_blind")
+    near_blind = _near_blind(blind_deltas)
+    section_notes = {
+        "perturbed": ([_near_blind_note(near_blind)] if blind_run_id is not None else [])
+        + [
+            _power_note(deltas, cells, "in_domain", AVERAGE),
+            _power_note(deltas, cells, "perturbed", TOTAL),
+        ],
+        "clean": [_power_note(deltas, cells, "clean", TOTAL)],
+    }
     return AblationTable(
         runs=runs,
         cells=cells,
@@ -373,8 +472,110 @@ def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
         categories=categories,
         suite_hash=str(runs["suite_hash"].iloc[0]),
         default_run_id=default_run_id,
-        notes=notes,
+        notes=notes + [n for section in section_notes.values() for n in section],
+        blind_deltas=blind_deltas,
+        blind_run_id=blind_run_id,
+        near_blind=near_blind,
+        section_notes=section_notes,
     )
+
+
+def _near_blind_note(near_blind: list[str]) -> str:
+    """The note under the table that lists the runs marked ≈ blind."""
+    if not near_blind:
+        return (
+            f"every run with matched in-domain episodes is significantly above the {BLIND_ROW!r} "
+            "control in-domain (exact McNemar p < 0.05, Δ > 0)"
+        )
+    return (
+        f"marked{NEAR_BLIND_MARK}: in-domain success not significantly above the {BLIND_ROW!r} "
+        f"control (vs blind (in-domain): p ≥ 0.05 or Δ ≤ 0), i.e. not shown to use the images: "
+        + ", ".join(near_blind)
+    )
+
+
+@dataclass(frozen=True)
+class _PowerInputs:
+    """What a power statement rests on: sample sizes per run, the discordance and their source."""
+
+    n: np.ndarray
+    """Matched pairs (or, without pairs, valid episodes) per run."""
+    discordance: float
+    """psi: the share of discordant pairs, observed or assumed."""
+    unit: str
+    """What n counts, for the sentence."""
+    basis: str
+    """Where psi comes from, for the sentence."""
+
+
+def _power_inputs(
+    deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str
+) -> _PowerInputs | None:
+    """The inputs of the power statement of one column; None when no run has a valid episode
+    there.
+
+    With matched pairs vs the default, n is each run's pair count and psi the pooled share of
+    discordant pairs; without pairs (or without discordance), n is each run's valid episodes and
+    psi the worst case WORST_CASE_DISCORDANCE, said in the sentence.
+    """
+    worst = (
+        f"worst case ψ = {WORST_CASE_DISCORDANCE} assumed (two independent runs at 50 % success)"
+    )
+    if not deltas.empty:
+        d = deltas[(deltas["group"] == group) & (deltas["column"] == column)]
+        d = d[d["n_pairs"] > 0]
+        if len(d):
+            n = d["n_pairs"].to_numpy(dtype=float)
+            discordant = int((d["only_run"] + d["only_default"]).sum())
+            if discordant:
+                psi = discordant / n.sum()
+                basis = f"the observed discordance ψ = {psi:.2f} (pooled over those pairs)"
+                return _PowerInputs(n, psi, "matched pairs", basis)
+            basis = f"no discordant pair observed, so {worst}"
+            return _PowerInputs(n, WORST_CASE_DISCORDANCE, "matched pairs", basis)
+    c = cells[(cells["group"] == group) & (cells["column"] == column) & (cells["n_valid"] > 0)]
+    if c.empty:
+        return None
+    n = c["n_valid"].to_numpy(dtype=float)
+    basis = f"no matched pairs with the default, so {worst}"
+    return _PowerInputs(n, WORST_CASE_DISCORDANCE, "valid episodes", basis)
+
+
+def _pp(d: float) -> str:
+    """A detectable difference in percentage points (`±12.3 pp`), `none` when none reaches the
+    power, `undefined` without pairs."""
+    if np.isnan(d):
+        return "undefined"
+    return f"±{100 * d:.1f} pp" if np.isfinite(d) else "none"
+
+
+def _power_note(deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str) -> str:
+    """One sentence: the smallest paired difference vs the default that this column's sample
+    sizes detect (alpha ALPHA two-sided, power POWER), at the median and the smallest n, and what
+    it assumed; a reader can then tell "no difference" from "too few episodes to tell"."""
+    label = _label(group, column)
+    inputs = _power_inputs(deltas, cells, group, column)
+    if inputs is None:
+        return f"power, {label}: no valid episodes, nothing to detect"
+    median, smallest = float(np.median(inputs.n)), float(inputs.n.min())
+    d_median, d_smallest = stats.detectable_paired_difference(
+        [median, smallest], inputs.discordance, stats.ALPHA, POWER
+    )
+    if smallest == median:
+        at = f"{_pp(d_median)} at n = {median:g} {inputs.unit} per run"
+    else:
+        at = (
+            f"{_pp(d_median)} at the median n = {median:g} {inputs.unit} per run "
+            f"({_pp(d_smallest)} at the smallest, n = {smallest:g})"
+        )
+    text = (
+        f"power, {label}: the smallest paired difference vs the default detectable with "
+        f"{100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, McNemar; Connor 1987 normal "
+        f"approximation) is {at}, with {inputs.basis}"
+    )
+    if np.isinf(d_smallest):  # the smallest n is the first to run out of power
+        text += "; none: at that n the difference needed exceeds ψ, the most a difference can be"
+    return text
 
 
 # -- formatting ----------------------------------------------------------------------------------
@@ -410,22 +611,38 @@ def _label(group: str, column: str) -> str:
     return f"{name} (clean)" if group == "clean" else name
 
 
+def run_label(table: AblationTable, name: str) -> str:
+    """The run's name as the tables print it: with ` (≈ blind)` when it is not significantly
+    above the blind control in-domain."""
+    return name + NEAR_BLIND_MARK if name in table.near_blind else name
+
+
+def _delta_texts(deltas: pd.DataFrame, group: str, column: str, run_ids: pd.Series) -> list[str]:
+    """format_delta of one table column per run (`—` for a run without a comparison)."""
+    if deltas.empty:
+        return ["—"] * len(run_ids)
+    rows = deltas[(deltas["group"] == group) & (deltas["column"] == column)]
+    text = {row["run_id"]: format_delta(row) for _, row in rows.iterrows()}
+    return [text.get(r, "—") for r in run_ids]
+
+
 def display_frame(table: AblationTable, group: str, with_deltas: bool = True) -> pd.DataFrame:
     """Formatted wide frame of one group: axis, run, one text column per display column, and the
-    Δ column after `average` / `total` for the in-domain and perturbed groups."""
+    Δ column (then the vs blind column, when there is a blind run) after `average` / `total` for
+    the in-domain and perturbed groups."""
     cells = table.cells[table.cells["group"] == group].copy()
     cells["text"] = cells.apply(format_cell, axis=1)
     wide = cells.pivot(index="run_id", columns="column", values="text")
     out = table.runs[["run_id", "axis", "name"]].rename(columns={"axis": "Axis", "name": "Run"})
+    out["Run"] = [run_label(table, name) for name in out["Run"]]
     for column in table.columns(group):
         out[_label(group, column)] = out["run_id"].map(wide[column])
-        summary = column in (AVERAGE, TOTAL) and group != "clean" and with_deltas
-        if summary:
-            deltas = table.deltas[
-                (table.deltas["group"] == group) & (table.deltas["column"] == column)
-            ]
-            text = {row["run_id"]: format_delta(row) for _, row in deltas.iterrows()}
-            out[f"Δ {_label(group, column)}"] = [text.get(r, "—") for r in out["run_id"]]
+        if column in (AVERAGE, TOTAL) and group != "clean" and with_deltas:
+            label = f"Δ {_label(group, column)}"
+            out[label] = _delta_texts(table.deltas, group, column, out["run_id"])
+            if table.blind_run_id is not None:
+                texts = _delta_texts(table.blind_deltas, group, column, out["run_id"])
+                out[BLIND_COLUMNS[group]] = texts
     return out.drop(columns="run_id")
 
 
@@ -443,7 +660,8 @@ def reference_frame(table: AblationTable) -> pd.DataFrame:
     rows = []
     for run_id, name in zip(table.runs["run_id"], table.runs["name"], strict=True):
         published = published_for(name, reference)
-        row = {"Run": name, "Published row": published.source if published else "—"}
+        label = run_label(table, name)
+        row = {"Run": label, "Published row": published.source if published else "—"}
         columns = [("In-domain avg", "in_domain", AVERAGE)]
         columns += [(cat, "perturbed", cat) for cat in table.categories]
         columns += [("Total", "perturbed", TOTAL)]
@@ -470,11 +688,16 @@ def _published_value(published: PublishedRow | None, group: str, column: str) ->
 def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
     """One row per run, group and column with every number (the CSV file)."""
     delta_cols = ["delta", "delta_ci_low", "delta_ci_high", *PAIR_COLUMNS, "p_value", "significant"]
+    keys = ["run_id", "group", "column"]
     tidy = table.cells.merge(
-        table.deltas.reindex(columns=["run_id", "group", "column", *delta_cols]),
-        on=["run_id", "group", "column"],
-        how="left",
+        table.deltas.reindex(columns=[*keys, *delta_cols]), on=keys, how="left"
     )
+    blind_cols = [c if c != "only_default" else "only_blind" for c in delta_cols]
+    blind = table.blind_deltas.reindex(columns=[*keys, *blind_cols])
+    tidy = tidy.merge(
+        blind.rename(columns={c: f"blind_{c}" for c in blind_cols}), on=keys, how="left"
+    )
+    tidy["near_blind"] = tidy["name"].isin(table.near_blind)
     if reference:
         published = load_reference()
         values, sources = [], []
@@ -509,6 +732,13 @@ _LATEX_ESCAPES = {
     "^": r"\textasciicircum{}",
     "Δ": r"$\Delta$",
     "—": "--",
+    "–": "--",
+    "≈": r"$\approx$",
+    "≥": r"$\geq$",
+    "≤": r"$\leq$",
+    "±": r"$\pm$",
+    "ψ": r"$\psi$",
+    "α": r"$\alpha$",
 }
 
 
@@ -552,7 +782,9 @@ LEGEND = (
     "error (shown, not counted as failures). In-domain avg pools the in-domain episodes; Total "
     "pools every perturbed episode. Δ: paired difference vs the `default` run over matched "
     "episodes (same variant, arm and seed) [Newcombe 95 % interval], exact McNemar p; * marks "
-    "p < 0.05. Clean: the clean twin of every perturbed episode (matched control arm)."
+    "p < 0.05. vs blind: the same paired comparison against the `blind` control (no images); "
+    "(≈ blind) marks a run whose in-domain success is not significantly above it. Clean: the "
+    "clean twin of every perturbed episode (matched control arm)."
 )
 
 
@@ -575,22 +807,28 @@ class WrittenTable:
 def write_table(
     table: AblationTable, out_dir: str | os.PathLike[str], reference: bool = False
 ) -> WrittenTable:
-    """Writes `<out>/ablation_table.{md,csv,tex}` and the PNG plots; returns their paths."""
-    from bench.report_plots import plot_categories, plot_levels
+    """Writes `<out>/ablation_table.{md,csv,tex}` and the PNG figures (per category, per level,
+    forest of the Δ vs default); returns their paths. Notes that belong to a section (power, the
+    runs marked ≈ blind) are printed under it and in the LaTeX caption, the others on top."""
+    from bench.report_plots import plot_categories, plot_forest, plot_levels
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     main, clean = main_frame(table), display_frame(table, "clean")
     ref = reference_frame(table) if reference else None
+    under = {section: table.section_notes.get(section, []) for section in ("perturbed", "clean")}
+    general = [n for n in table.notes if not any(n in notes for notes in under.values())]
     md = [f"# Ablation table (suite {table.suite_hash})", "", LEGEND, ""]
-    md += [f"> note: {n}" for n in table.notes] + ([""] if table.notes else [])
+    md += [f"> note: {n}" for n in general] + ([""] if general else [])
     md += ["## Success under perturbation", "", _markdown(main), ""]
+    md += [f"- {n}" for n in under["perturbed"]] + ([""] if under["perturbed"] else [])
     md += ["## Matched clean control arm", "", _markdown(clean), ""]
+    md += [f"- {n}" for n in under["clean"]] + ([""] if under["clean"] else [])
     tex = ["% requires \\usepackage{booktabs}"]
     tex.append(
         _latex(
             main,
-            f"Ablation table, suite {table.suite_hash}. {LEGEND}",
+            " ".join([f"Ablation table, suite {table.suite_hash}. {LEGEND}", *under["perturbed"]]),
             "tab:ablation",
             axis_rows=True,
         )
@@ -598,7 +836,12 @@ def write_table(
     tex.append(
         _latex(
             clean,
-            "Matched clean control arm: the clean twin of every perturbed episode.",
+            " ".join(
+                [
+                    "Matched clean control arm: the clean twin of every perturbed episode.",
+                    *under["clean"],
+                ]
+            ),
             "tab:ablation-clean",
             axis_rows=True,
         )
@@ -631,6 +874,7 @@ def write_table(
     paths.plots = [
         plot_categories(table, out / "ablation_categories.png"),
         plot_levels(table, out / "ablation_levels.png"),
+        plot_forest(table, out / "ablation_forest.png"),
     ]
     return paths
 
@@ -646,7 +890,8 @@ class TableReport:
     def summary_lines(self) -> list[str]:
         """A compact terminal summary: in-domain average, Total, their Δ, notes and files."""
         main = main_frame(self.table)
-        keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", "Total", "Δ Total"]
+        keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", BLIND_COLUMNS["in_domain"]]
+        keep += ["Total", "Δ Total", BLIND_COLUMNS["perturbed"]]
         lines = _markdown(main[[c for c in keep if c in main.columns]]).splitlines()
         if self.reference:
             ref = reference_frame(self.table)[

@@ -57,7 +57,7 @@ class TableBenchmarkArgs:
     seed: int = 0
     """Seed of the synthetic outcomes."""
     write: bool = False
-    """Also time write_table (Markdown, CSV, LaTeX and the two PNG plots)."""
+    """Also time write_table (Markdown, CSV, LaTeX and the three PNG plots)."""
 
 
 def _run_names(n: int) -> list[str]:

@@ -123,3 +123,36 @@ def compare_paired(both: int, only_run: int, only_default: int, n_pairs: int) ->
         ci_high=float(hi),
         p_value=float(mcnemar_exact(only_run, only_default)),
     )
+
+
+def detectable_paired_difference(
+    n_pairs: np.ndarray | float,
+    discordance: np.ndarray | float,
+    alpha: float = ALPHA,
+    power: float = 0.8,
+) -> np.ndarray:
+    """Smallest paired difference |p1 - p2| a two-sided McNemar test detects with `power`.
+
+    A table is only as informative as the differences it can resolve, so the report states this
+    beside its Δ columns. Connor's (1987) normal approximation gives the pairs a McNemar test
+    needs for a difference d when a fraction psi of the pairs is discordant:
+
+        n = ((z_a * sqrt(psi) + z_b * sqrt(psi - d^2)) / d)^2,  z_a = z(1 - alpha/2), z_b = z(power)
+
+    Solved for d (a quadratic in d once the root is isolated; the root with sqrt(n) d >= z_a
+    sqrt(psi), where the power is above one half):
+
+        d = sqrt(psi) * (z_a sqrt(n) + z_b sqrt(n + z_b^2 - z_a^2)) / (n + z_b^2)
+
+    A difference can never exceed the discordant share (|b - c| / n <= (b + c) / n), so where the
+    solution is above psi, or n is below z_a^2 - z_b^2, no difference reaches the power: +inf.
+    NaN where n <= 0 or psi <= 0 (nothing to say without pairs or without discordance).
+    Vectorised over n_pairs and discordance.
+    """
+    n, psi = np.asarray(n_pairs, dtype=float), np.asarray(discordance, dtype=float)
+    z_a, z_b = float(sps.norm.ppf(1 - alpha / 2)), float(sps.norm.ppf(power))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spread = n + z_b**2 - z_a**2
+        d = np.sqrt(psi) * (z_a * np.sqrt(n) + z_b * np.sqrt(spread)) / (n + z_b**2)
+    reachable = (spread >= 0) & (d <= psi)
+    return np.where((n <= 0) | (psi <= 0), np.nan, np.where(reachable, d, np.inf))

@@ -1,5 +1,7 @@
 """The ablation table over a small store with known outcomes: every number, the files, the
-published reference columns, and the clear handling of a missing default row or empty store."""
+published reference columns, the comparison with the blind control, the statements of power, the
+figures (rendered from twenty synthetic runs and measured), and the clear handling of a missing
+default row or empty store."""
 
 from __future__ import annotations
 
@@ -8,11 +10,15 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from PIL import Image
 from scipy.stats import binomtest
 
+from bench import stats
 from bench.cli import main
 from bench.errors import UserError
+from bench.reference import CATEGORIES
 from bench.report import build_table, make_table, write_table
+from bench.report_plots import MAX_WIDTH_PX
 from bench.store import EpisodeRecord, Store
 
 SUITE = "suite-a"
@@ -81,11 +87,11 @@ def fill(store: Store, runs: dict, suite: str = SUITE) -> dict[str, str]:
     return ids
 
 
-def outcomes_of(run: str, select) -> list[str]:
+def outcomes_of(run: str, select, runs: dict = OUTCOMES) -> list[str]:
     """Outcome characters of a run's episodes whose (task, category, level, arm) passes select,
     keyed by (variant id, arm) so two runs can be paired."""
     out = {}
-    for (task, category, level, arm), chars in OUTCOMES[run][1].items():
+    for (task, category, level, arm), chars in runs[run][1].items():
         if select(task, category, level, arm):
             for i, o in enumerate(chars):
                 out[(f"{task}/{category}/L{level}/{i:03d}", arm)] = o
@@ -98,8 +104,8 @@ def expected_cell(run, select):
     return len(chars), errors, k
 
 
-def expected_pairs(run, select):
-    mine, default = outcomes_of(run, select), outcomes_of("default", select)
+def expected_pairs(run, select, reference="default", runs=OUTCOMES):
+    mine, default = outcomes_of(run, select, runs), outcomes_of(reference, select, runs)
     pairs = [(mine[key], default[key]) for key in mine if key in default]
     pairs = [(a, b) for a, b in pairs if "E" not in (a, b)]
     return (
@@ -123,6 +129,13 @@ SELECTIONS = {
 }
 
 
+def other_notes(table) -> list[str]:
+    """The table's notes less the power and ≈ blind statements under its sections and the note
+    on a missing blind control (which every store without a `blind` run gets)."""
+    under = {n for notes in table.section_notes.values() for n in notes}
+    return [n for n in table.notes if n not in under and "no run named 'blind'" not in n]
+
+
 @pytest.fixture
 def store(tmp_path):
     s = Store(tmp_path / "results")
@@ -137,9 +150,9 @@ def test_rows_columns_and_order(store):
     assert table.tasks == ["A", "B"] and table.categories == ["camera", "light"]
     assert table.columns("in_domain") == ["A", "B", "average"]
     assert table.columns("perturbed") == ["camera", "light", "total"]
-    assert table.suite_hash == SUITE and table.notes == []
+    assert table.suite_hash == SUITE and other_notes(table) == []
     store.set_status(table.runs["run_id"].iloc[1], "interrupted")
-    assert build_table(store).notes == [
+    assert other_notes(build_table(store)) == [
         f"run 'teacher_none' ({table.runs['run_id'].iloc[1]}) has status 'interrupted': partial"
     ]
 
@@ -238,7 +251,11 @@ def test_files_written(store, tmp_path):
         r"\multicolumn{9}{l}{\textit{teacher}}",
     ):
         assert token in tex
-    assert [p.name for p in written.plots] == ["ablation_categories.png", "ablation_levels.png"]
+    assert [p.name for p in written.plots] == [
+        "ablation_categories.png",
+        "ablation_levels.png",
+        "ablation_forest.png",
+    ]
     for path in written.plots:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
 
@@ -314,6 +331,7 @@ def test_cli_table_and_benchmark(store, tmp_path, capsys):
         "ablation_table.tex",
         "ablation_categories.png",
         "ablation_levels.png",
+        "ablation_forest.png",
     }
     assert main(["benchmark", "table", "--rows", "3000", "--runs", "4"]) == 0
     printed = capsys.readouterr().out
@@ -350,3 +368,242 @@ def test_episodes_with_different_seeds_are_not_paired(tmp_path):
         )
     deltas = build_table(store).deltas.set_index(["name", "group", "column"])
     assert deltas.loc[("layer_1", "perturbed", "noise"), "n_pairs"] == 0
+
+
+# -- the blind control ---------------------------------------------------------------------------
+
+BLIND = (
+    "reference",
+    {
+        ("A", "in_domain", 0, "perturbed"): "1000000000",
+        ("B", "in_domain", 0, "perturbed"): "1100000000",
+        ("A", "camera", 1, "perturbed"): "000000000000",
+        ("A", "camera", 1, "clean"): "111100000000",
+        ("A", "camera", 2, "perturbed"): "000000",
+        ("A", "camera", 2, "clean"): "110000",
+        ("A", "light", 1, "perturbed"): "0000000000",
+        ("A", "light", 1, "clean"): "1111100000",
+    },
+)
+WITH_BLIND = {**OUTCOMES, "blind": BLIND}
+
+
+@pytest.fixture
+def blind_store(tmp_path):
+    s = Store(tmp_path / "results")
+    fill(s, WITH_BLIND)
+    return s
+
+
+def test_every_run_is_paired_with_the_blind_control(blind_store):
+    table = build_table(blind_store)
+    assert table.blind_run_id == table.runs.loc[table.runs["name"] == "blind", "run_id"].iloc[0]
+    blind = table.blind_deltas.set_index(["name", "group", "column"])
+    assert set(table.blind_deltas["name"]) == {"default", "teacher_none", "fast_wam", "oracle"}
+    for run in ("default", "teacher_none", "fast_wam", "oracle"):
+        for (group, column), select in SELECTIONS.items():
+            n, both, only_run, only_blind = expected_pairs(run, select, "blind", WITH_BLIND)
+            d = blind.loc[(run, group, column)]
+            assert (d["n_pairs"], d["both"], d["only_run"], d["only_blind"]) == (
+                n,
+                both,
+                only_run,
+                only_blind,
+            )
+            if n:
+                p = (
+                    binomtest(only_run, only_run + only_blind).pvalue
+                    if only_run + only_blind
+                    else 1
+                )
+                assert d["p_value"] == pytest.approx(p)
+                assert d["delta"] == pytest.approx((only_run - only_blind) / n)
+    # By hand, in-domain: default gains 7 + 4 pairs over blind and loses none (p = 2 / 2^11);
+    # teacher_none gains 1 + 4 (p = 2 / 2^5 = 0.0625): not significantly above blind.
+    default = blind.loc[("default", "in_domain", "average")]
+    assert (default["only_run"], default["only_blind"]) == (11, 0)
+    assert default["p_value"] == pytest.approx(2 / 2**11) and default["significant"]
+    teacher = blind.loc[("teacher_none", "in_domain", "average")]
+    assert (teacher["only_run"], teacher["only_blind"], teacher["n_pairs"]) == (5, 0, 20)
+    assert teacher["p_value"] == pytest.approx(0.0625) and not teacher["significant"]
+    assert table.near_blind == ["teacher_none"]
+    # The Δ vs default still covers every other run, blind included.
+    assert set(table.deltas["name"]) == {"teacher_none", "fast_wam", "oracle", "blind"}
+
+
+def test_blind_columns_mark_and_note_in_every_output(blind_store, tmp_path):
+    written = write_table(build_table(blind_store), tmp_path / "out")
+    md = written.markdown.read_text()
+    main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]
+    header = main.strip().splitlines()[0]
+    assert "| Δ In-domain avg | vs blind (in-domain) |" in header
+    assert "| Δ Total | vs blind (Total) |" in header
+    assert "| teacher | teacher_none (≈ blind) |" in main
+    assert "| default | default |" in main and "| baseline | fast_wam |" in main
+    assert "+25.0 [" in main and "p=0.0625" in main  # teacher_none vs blind, in-domain
+    blind_row = next(line for line in main.splitlines() if line.startswith("| reference | blind |"))
+    assert blind_row.count("| — |") >= 2  # no comparison of blind with itself
+    note = next(line for line in main.splitlines() if line.startswith("- marked (≈ blind)"))
+    assert note.endswith(": teacher_none")
+    assert "no run named 'blind'" not in md
+    csv = pd.read_csv(written.csv).set_index(["name", "group", "column"])
+    row = csv.loc[("teacher_none", "in_domain", "average")]
+    assert row["blind_p_value"] == pytest.approx(0.0625) and row["blind_only_blind"] == 0
+    assert bool(row["near_blind"]) and not bool(
+        csv.loc[("default", "in_domain", "A"), "near_blind"]
+    )
+    assert math.isnan(csv.loc[("blind", "in_domain", "average"), "blind_delta"])
+    tex = written.latex.read_text()
+    assert r"teacher\_none ($\approx$ blind)" in tex and "vs blind (in-domain)" in tex
+
+
+def test_without_a_blind_run_the_columns_are_absent_and_noted(store, tmp_path):
+    table = build_table(store)
+    assert table.blind_run_id is None and table.blind_deltas.empty and table.near_blind == []
+    assert any("no run named 'blind'" in n for n in table.notes)
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    assert "vs blind (" not in md.split("## Success under perturbation")[1]
+    assert "> note: no run named 'blind'" in md
+
+
+def test_blind_pairs_without_a_default_run(tmp_path):
+    store = Store(tmp_path / "results")
+    fill(store, {k: v for k, v in WITH_BLIND.items() if k != "default"})
+    table = build_table(store)
+    assert table.deltas.empty and table.near_blind == ["teacher_none"]
+    avg = table.blind_deltas.set_index(["name", "group", "column"])
+    assert avg.loc[("fast_wam", "in_domain", "average"), "only_run"] == 17
+
+
+def test_two_references_are_scanned_in_chunks_with_the_same_result(blind_store, monkeypatch):
+    import bench.report as report
+
+    whole = build_table(blind_store)
+    monkeypatch.setattr(report, "MASK_BITS", 3)  # default, blind and one other run per scan
+    chunked = build_table(blind_store)
+    key = ["run_id", "group", "column"]
+    for frame in ("cells", "deltas", "blind_deltas"):
+        pd.testing.assert_frame_equal(
+            getattr(whole, frame).sort_values(key).reset_index(drop=True),
+            getattr(chunked, frame).sort_values(key).reset_index(drop=True),
+        )
+    assert chunked.near_blind == whole.near_blind and chunked.notes == whole.notes
+
+
+# -- power ---------------------------------------------------------------------------------------
+
+
+def test_power_is_stated_under_each_section(store, tmp_path):
+    table = build_table(store)
+    total = next(n for n in table.section_notes["perturbed"] if n.startswith("power, Total:"))
+    # Δ Total pairs: teacher_none 27 (6 + 12 discordant), fast_wam 12 (6 + 0), oracle none.
+    psi = (6 + 12 + 6) / (27 + 12)
+    d_median, d_smallest = stats.detectable_paired_difference([19.5, 12], psi)
+    assert f"±{100 * d_median:.1f} pp at the median n = 19.5 matched pairs" in total
+    assert f"({100 * d_smallest:.1f}" not in total and f"±{100 * d_smallest:.1f} pp" in total
+    assert f"ψ = {psi:.2f}" in total and "Connor 1987" in total
+    # In-domain: 20 pairs at psi = 0.3 would need d = 0.32 > psi: no difference reaches power.
+    in_domain = next(n for n in table.section_notes["perturbed"] if "In-domain avg:" in n)
+    assert "is none at n = 20 matched pairs per run" in in_domain
+    assert [n for n in table.section_notes["clean"] if n.startswith("power, Total (clean):")]
+    assert all(n in table.notes for notes in table.section_notes.values() for n in notes)
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]
+    assert f"- {total}" in main and f"- {in_domain}" in main
+    assert "> note: power" not in md  # printed under its section, not on top
+
+
+def test_power_without_pairs_states_its_assumption(tmp_path):
+    store = Store(tmp_path / "results")
+    fill(store, {k: v for k, v in OUTCOMES.items() if k != "default"})
+    notes = build_table(store).section_notes["perturbed"]
+    in_domain = next(n for n in notes if "In-domain avg:" in n)
+    d = float(stats.detectable_paired_difference(20, 0.5))
+    assert f"±{100 * d:.1f} pp at n = 20 valid episodes per run" in in_domain
+    assert "worst case ψ = 0.5 assumed" in in_domain
+
+
+# -- figures -------------------------------------------------------------------------------------
+
+MANY_RUNS = [
+    ("default", "default"),
+    ("teacher_none", "teacher"),
+    ("teacher_vggt", "teacher"),
+    ("teacher_dinov2", "teacher"),
+    ("states_16", "state_capacity"),
+    ("states_64", "state_capacity"),
+    ("states_128", "state_capacity"),
+    ("layer_1", "extraction_layer"),
+    ("layer_30", "extraction_layer"),
+    ("present_only", "future_target"),
+    ("near_future_only", "future_target"),
+    ("delta_only", "state_loss"),
+    ("absolute_only", "state_loss"),
+    ("detach_video", "gradient"),
+    ("no_video_loss", "objective"),
+    ("jepa_dense", "interface"),
+    ("fast_wam", "baseline"),
+    ("oracle", "reference"),
+    ("conv_bc", "reference"),
+    ("blind", "reference"),
+]
+
+
+def synthetic_runs(per_cell: int = 4, seed: int = 0) -> dict:
+    """Twenty runs in the format of OUTCOMES: two tasks, the seven report categories at five
+    levels and both arms, seeded random outcomes (about 1 % errors) that fall with the level."""
+    rng = np.random.default_rng(seed)
+
+    def draw(p: float, n: int) -> str:
+        u, e = rng.random(n), rng.random(n)
+        return "".join(
+            "E" if ei < 0.01 else ("1" if ui < p else "0") for ui, ei in zip(u, e, strict=True)
+        )
+
+    runs = {}
+    for name, axis in MANY_RUNS:
+        base = {"default": 0.85, "blind": 0.3}.get(name, rng.uniform(0.35, 0.9))
+        cells = {}
+        for task in ("A", "B"):
+            cells[(task, "in_domain", 0, "perturbed")] = draw(min(1.0, base + 0.1), 20)
+            for c, category in enumerate(CATEGORIES):
+                for level in range(1, 6):
+                    p = max(0.02, base - 0.06 * level - 0.03 * c)
+                    cells[(task, category, level, "perturbed")] = draw(p, per_cell)
+                    cells[(task, category, level, "clean")] = draw(base, per_cell)
+        runs[name] = (axis, cells)
+    return runs
+
+
+def test_figures_of_twenty_runs_fit_a_laptop_screen(tmp_path):
+    store = Store(tmp_path / "results")
+    fill(store, synthetic_runs())
+    table = build_table(store)
+    assert len(table.runs) == 20 and len(table.categories) == 7
+    written = write_table(table, tmp_path / "out")
+    assert [p.name for p in written.plots] == [
+        "ablation_categories.png",
+        "ablation_levels.png",
+        "ablation_forest.png",
+    ]
+    for path in written.plots:
+        with Image.open(path) as image:
+            width, height = image.size
+        assert 800 <= width <= MAX_WIDTH_PX, (path.name, width)
+        assert 400 <= height <= 1600, (path.name, height)
+        assert path.stat().st_size > 50_000  # drawn, not an empty canvas
+
+
+def test_figures_without_default_or_categories_are_still_written(tmp_path):
+    store = Store(tmp_path / "results")
+    in_domain_only = {
+        name: (axis, {k: v for k, v in cells.items() if k[1] == "in_domain"})
+        for name, (axis, cells) in OUTCOMES.items()
+        if name != "default"
+    }
+    fill(store, in_domain_only)
+    written = write_table(build_table(store), tmp_path / "out")
+    assert len(written.plots) == 3
+    for path in written.plots:
+        with Image.open(path) as image:
+            assert image.width <= MAX_WIDTH_PX

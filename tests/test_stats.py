@@ -55,3 +55,35 @@ def test_paired_interval_is_antisymmetric_and_contains_estimate():
     assert lo < (12 - 4) / 60 < hi
     empty = stats.paired_difference_interval(0, 0, 0, 0)
     assert np.isnan(empty[0]) and np.isnan(empty[1])
+
+
+def test_detectable_difference_matches_a_hand_computed_value():
+    # n = 100 pairs, psi = 0.2, alpha 0.05 two-sided (z_a = 1.959964), power 0.8 (z_b = 0.841621):
+    # d = sqrt(0.2) * (1.959964 * 10 + 0.841621 * sqrt(100 + 0.708326 - 3.841459)) / 100.708326
+    #   = 0.447214 * (19.59964 + 0.841621 * 9.842097) / 100.708326 = 0.447214 * 27.88322 / 100.70833
+    #   = 0.12382
+    d = float(stats.detectable_paired_difference(100, 0.2))
+    assert d == pytest.approx(0.12382, abs=1e-5)
+    # And it solves Connor's sample-size formula it was derived from.
+    z_a, z_b = 1.959963984540054, 0.8416212335729143
+    n = ((z_a * np.sqrt(0.2) + z_b * np.sqrt(0.2 - d**2)) / d) ** 2
+    assert n == pytest.approx(100.0, rel=1e-9)
+
+
+def test_detectable_difference_shrinks_with_n_and_grows_with_discordance():
+    n = np.array([20, 50, 100, 400, 1600])
+    d = stats.detectable_paired_difference(n, 0.5)
+    assert np.all(np.diff(d) < 0)
+    assert float(d[-1]) == pytest.approx(float(d[-2]) / 2, rel=0.02)  # ~ 1 / sqrt(n) for large n
+    by_psi = stats.detectable_paired_difference(200, np.array([0.05, 0.2, 0.5]))
+    assert np.all(np.diff(by_psi) > 0)
+    strict = stats.detectable_paired_difference(100, 0.2, alpha=0.01, power=0.9)
+    assert float(strict) > float(stats.detectable_paired_difference(100, 0.2))
+
+
+def test_detectable_difference_edge_cases():
+    # Ten pairs at psi = 0.5 would need d = 0.555 > psi: no difference reaches 80 % power.
+    assert np.isinf(stats.detectable_paired_difference(10, 0.5))
+    assert np.isinf(stats.detectable_paired_difference(2, 0.5))  # n < z_a^2 - z_b^2
+    assert np.isnan(stats.detectable_paired_difference(0, 0.5))
+    assert np.isnan(stats.detectable_paired_difference(100, 0.0))
