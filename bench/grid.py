@@ -141,6 +141,14 @@ class Grid:
     """Worker processes of the collection job."""
     eval: EvalOptions
     """Evaluation options of every row."""
+    train: dict[str, dict[str, int | float]] = field(default_factory=dict)
+    """Profile -> training fields (`steps`, `batch_size`, ...) every trained row of the grid
+    uses in place of the profile's: the grid's own budget (many rows share a time budget that
+    one `train` command does not)."""
+
+    def train_overrides(self, profile: str) -> dict[str, int | float]:
+        """The grid's training fields for `profile` (empty: the profile's own)."""
+        return dict(self.train.get(profile, {}))
 
     def rows(self) -> list[Row]:
         """Every table row: the default, each axis variant, the products, then the baselines."""
@@ -192,7 +200,9 @@ def load_grid(path: str | Path) -> Grid:
     c = Checker(path)
     top = c.mapping(
         read_yaml(path), "", required=("defaults", "axes", "demos"),
-        optional=("description", "suite", "profile", "seeds", "baselines", "products", "eval"),
+        optional=(
+            "description", "suite", "profile", "seeds", "baselines", "products", "eval", "train"
+        ),
     )  # fmt: skip
     defaults = _parse_switches(c, top["defaults"], "defaults")
     axes = _parse_axes(c, top["axes"], defaults)
@@ -211,6 +221,7 @@ def load_grid(path: str | Path) -> Grid:
         demos_per_task=episodes,
         demo_workers=demo_workers,
         eval=_parse_eval(c, top.get("eval", {}) or {}),
+        train=_parse_train(c, top.get("train", {}) or {}),
     )
     _check_unique_names(c, grid)
     return grid
@@ -335,6 +346,25 @@ def _parse_demos(c: Checker, raw: Any) -> tuple[dict[str, int], int]:
         str(p): c.integer(n, join("demos.episodes_per_task", str(p)), 1) for p, n in per.items()
     }
     return episodes, c.integer(demos.get("workers", 1), "demos.workers", 1, 256)
+
+
+GRID_TRAIN_FIELDS = {"steps": int, "batch_size": int, "snapshot_every": int, "lr": float}
+
+
+def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float]]:
+    """`train: {profile: {field: value}}`, fields from GRID_TRAIN_FIELDS."""
+    per = c.mapping(raw, "train")
+    out: dict[str, dict[str, int | float]] = {}
+    for profile, fields_ in per.items():
+        path = join("train", str(profile))
+        entry = c.mapping(fields_, path, optional=tuple(GRID_TRAIN_FIELDS))
+        out[str(profile)] = {
+            k: c.integer(v, join(path, k), 0 if k == "snapshot_every" else 1)
+            if GRID_TRAIN_FIELDS[k] is int
+            else c.number(v, join(path, k), lo=0.0)
+            for k, v in entry.items()
+        }
+    return out
 
 
 def _parse_eval(c: Checker, raw: Any) -> EvalOptions:

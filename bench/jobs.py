@@ -362,7 +362,7 @@ def _teacher_jobs(
 def _train_job(
     s: PlanSettings, row: Row, seed: int, collect: Job, cache: Job | None, backend: Backend
 ) -> Job:
-    switches = {**row.config, "seed": seed}
+    switches = {**row.config, **s.grid.train_overrides(s.profile), "seed": seed}
     try:
         resolved, cfg_hash = backend.resolve_train(s.profile, switches)
     except ConfigError as err:

@@ -17,7 +17,7 @@ ARPS_GRID = REPO / "suites" / "ablations" / "arps.yaml"
 REPORT_ROWS = ["default", "teacher_none", "teacher_dino-mini", "teacher_geom-mini", "states_16",
                "states_64", "states_128", "layer_1", "layer_last", "present_only",
                "near_future_only", "delta_only", "absolute_only", "detach_video", "no_video_loss",
-               "jepa_dense", "fast_wam", "oracle"]  # fmt: skip
+               "jepa_dense", "fast_wam", "conv_bc", "blind", "oracle"]  # fmt: skip
 
 BASE = """
 suite: suites/quick.yaml
@@ -45,6 +45,9 @@ def test_shipped_grid_has_the_report_rows_one_change_each() -> None:
         rows["fast_wam"].axis == "baseline" and rows["fast_wam"].config["interface"] == "fast_wam"
     )
     assert rows["oracle"].axis == "reference" and rows["oracle"].policy == "expert"
+    assert rows["conv_bc"].config["architecture"] == "conv_bc" and rows["conv_bc"].trained
+    assert rows["blind"].config["blind"] is True and rows["blind"].axis == "reference"
+    assert grid.train_overrides("quick")["steps"] >= 1 and grid.train_overrides("paper") == {}
     assert not rows["oracle"].trained and rows["oracle"].config == {}
     for name, row in rows.items():  # each axis variant changes exactly one switch
         if row.axis not in ("default", "baseline", "reference"):
@@ -156,6 +159,8 @@ def test_products_combine_axes(tmp_path: Path) -> None:
         ("axes: {}\neval: {categories: [camera, weather]}\n", "eval.categories[1]", "one of"),
         ("axes: {}\neval: {worker: 2}\n", "eval.worker", "no unknown key"),
         ("axes: {}\ntypo: 1\n", "typo", "no unknown key"),
+        ("axes: {}\ntrain: {quick: {steps: 0}}\n", "train.quick.steps", "an integer in [1"),
+        ("axes: {}\ntrain: {quick: {width: 8}}\n", "train.quick.width", "no unknown key"),
     ],
 )
 def test_invalid_grids_name_file_and_field(

@@ -53,7 +53,7 @@ def test_profiles_resolve_and_refuse_bad_keys_naming_them(tmp_path: Path) -> Non
         cfg = resolve_config(name)
         assert cfg.profile == name and cfg.model.extract_layer == cfg.model.video_layers // 2
     assert resolve_config("paper").model.video_layers == 30
-    assert resolve_config("quick", {"extract_layer": "last"}).model.extract_layer == 4
+    assert resolve_config("quick", {"extract_layer": "last"}).model.extract_layer == 2
     cases = [
         ({"num_state_tokens": "31", "future_target": "both"}, "num_state_tokens"),
         ({"state_loss": "delta"}, "state_loss"),

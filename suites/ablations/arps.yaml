@@ -18,8 +18,14 @@ seeds:
 
 # Scripted-expert demonstrations collected once per profile and shared by every trained row.
 demos:
-  episodes_per_task: {quick: 10, mini: 50, paper: 200}
+  episodes_per_task: {quick: 50, mini: 100, paper: 200}
   workers: 2
+
+# The grid's training budget per profile, in place of the profile's own: at quick, 20 trained
+# rows share the 30 minutes of `make ablation-table` on two cores with collection, teachers and
+# 21 evaluations, so each row trains 500 steps (a single `train --profile quick` runs 1,500).
+train:
+  quick: {steps: 500}
 
 eval:
   workers: 1          # rollout processes per evaluation job

@@ -1,11 +1,15 @@
-# quick: minutes on one core. Used by the tests and as the embedded default of the ablation grid,
-# which trains 17 of these (2 at a time) in a shared 30-minute budget alongside evaluation.
-description: Tiny ARPS policy (width 32, 4 video layers, l = 2) trained for a few hundred steps.
+# quick: one policy in about five minutes on one core. The README's `train --profile quick` on
+# 100 PushCube demonstrations at 64 px reaches the issue bar (>= 60 % in-domain) with it; the
+# ablation grid trains its rows at this scale with the budget its grid file sets (`train:`).
+# Two video layers (l = 1): at width 32 the video objective over 2 x 128 future tokens is most
+# of a step's cost, and two layers at 1,500 steps learned more in the same time than four
+# layers at 1,000 (docs/models.md, "Why the policies were blind").
+description: Tiny ARPS policy (width 32, 2 video layers, l = 1), 1,500 steps of 16 windows.
 model:
   width: 32
   head_dim: 16
   mlp_ratio: 4.0
-  video_layers: 4
+  video_layers: 2
   extract_layer: mid
   dct_keep: 4
   num_state_tokens: 32
@@ -16,9 +20,9 @@ model:
   action_layers: 3
   text_dim: 128
 train:
-  steps: 160
+  steps: 1500
   batch_size: 16
   lr: 1.0e-3
   threads: 1
-  ckpt_every: 80
-  log_every: 10
+  ckpt_every: 250
+  log_every: 25
