@@ -43,7 +43,14 @@ class CheckpointPolicy:
         kind = self.cfg.interface if self.cfg.architecture == "arps" else self.cfg.architecture
         self.name = f"{kind}:{self.path.name}"
         self.model = build_policy(self.cfg, inference_only=True)
-        self.model.load_state_dict(load_file(str(weights), device=device), strict=True)
+        try:
+            self.model.load_state_dict(load_file(str(weights), device=device), strict=True)
+        except RuntimeError as err:
+            first = str(err).splitlines()[1].strip() if "\n" in str(err) else str(err)
+            raise UserError(
+                f"{weights}: the weights do not fit the model config.json describes ({first}); "
+                "a checkpoint written by an older version of the model code must be retrained"
+            ) from None
         self.model.to(device).eval()
         # The predictive state Z_t of the last query ([M, C]; ARPS only), for recordings.
         self.last_state: np.ndarray | None = None

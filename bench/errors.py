@@ -20,3 +20,23 @@ class ConfigError(UserError):
         self.file, self.field, self.expected = str(file), field, expected
         where = f"{self.file}: {field}" if field else self.file
         super().__init__(f"{where}: {expected}")
+
+
+class DuplicateKeyError(ConfigError):
+    """A YAML mapping names the same key twice.
+
+    YAML itself lets the second value silently replace the first, so a suite with two
+    `PickCube-v1:` entries would lose one task without a word; the loader refuses it instead. The
+    message leads with `file:line` (the second occurrence), as editors and terminals link it.
+
+    Attributes:
+        key: the repeated key.
+        line: the 1-based line of the repeated key.
+        first_line: the 1-based line where the key first appears.
+    """
+
+    def __init__(self, file: str, field: str, key: object, line: int, first_line: int) -> None:
+        super().__init__(
+            f"{file}:{line}", field, f"duplicate key {key!r} (first at line {first_line})"
+        )
+        self.file, self.key, self.line, self.first_line = str(file), key, line, first_line

@@ -20,7 +20,8 @@ from typing import Any
 
 from bench.envs import SCENE_CATEGORIES
 from bench.errors import UserError
-from bench.policies import load_policy, policy_identity
+from bench.policies import load_policy, policy_identity, prepare_policy
+from bench.policy import Policy
 from bench.rollout import EpisodeOutcome, run_episode
 from bench.store import EpisodeRecord, Store, write_eval_info
 from bench.suite import CATEGORIES, IN_DOMAIN, Suite, Variant, load_suite
@@ -64,8 +65,18 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(
-    suite_path: str, policy_spec: str, threads: int = 1, render_threads: int | None = None
+    suite_path: str,
+    policy_spec: str,
+    threads: int = 1,
+    render_threads: int | None = None,
+    policy: Policy | None = None,
 ) -> None:
+    """Sets up one evaluation process: its scenes and its own policy, built from the spec.
+
+    Worker processes are spawned, so what reaches them is the spec string (in `initargs`), never
+    a policy object: each builds its own, and a policy need not be picklable. `policy` is the one
+    the parent already built, reused when the parent evaluates in-process.
+    """
     if render_threads is not None:  # before the first scene creates the renderer
         os.environ.setdefault("LP_NUM_THREADS", str(render_threads))
     import torch
@@ -81,7 +92,9 @@ def _init_worker(
         if "pool" in _WORKER:
             _WORKER["pool"].close()
         _WORKER.update(pool=EnvPool(suite), pool_key=key)
-    _WORKER.update(suite=suite, policy=load_policy(policy_spec))
+    if policy is None:
+        policy = load_policy(policy_spec, suite)
+    _WORKER.update(suite=suite, policy=policy)
 
 
 def release_scenes() -> None:
@@ -115,18 +128,22 @@ def evaluate(
     progress: bool = True,
     replan: int = 8,
 ) -> str:
-    """Evaluates `policy_spec` (expert, random or a checkpoint dir) on a suite; returns run_id.
+    """Evaluates `policy_spec` on a suite; returns run_id.
 
-    `config` is stored with the run (the table groups rows by `config["axis"]`); the policy's
-    identity, the replan interval and the episode selection are added to it so that a different
-    policy or protocol is a different run.
+    The spec is `expert`, `random`, a checkpoint directory or `module.path:factory[?k=v&...]`
+    (bench/policies.py); it is checked before anything is written or drawn, so a bad spec fails
+    with its message alone. `config` is stored with the run (the table groups rows by
+    `config["axis"]`); the policy's identity (for an import spec: the spec and the object's
+    `weights_hash`), the replan interval and the episode selection are added to it so that a
+    different policy or protocol is a different run.
     """
     suite = load_suite(suite_path)
     jobs = plan_episodes(suite, categories, tasks, clean_arm)
+    built = prepare_policy(policy_spec, suite)
     store = Store(results_dir)
     run_config = {
         **(config or {}),
-        "policy": policy_identity(policy_spec),
+        "policy": policy_identity(policy_spec, built),
         "replan": replan,
         "categories": sorted(categories) if categories else None,
         "tasks": sorted(tasks) if tasks else None,
@@ -137,7 +154,9 @@ def evaluate(
     todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
     store.set_status(run_id, "running")
     try:
-        _execute(store, run_id, suite, policy_spec, todo, workers, replan, progress, len(jobs))
+        _execute(
+            store, run_id, suite, policy_spec, built, todo, workers, replan, progress, len(jobs)
+        )
     except KeyboardInterrupt:
         store.set_status(run_id, "interrupted")
         raise
@@ -153,6 +172,7 @@ def _execute(
     run_id: str,
     suite: Suite,
     policy_spec: str,
+    built: Policy | None,
     todo: list[Job],
     workers: int,
     replan: int,
@@ -161,6 +181,9 @@ def _execute(
 ) -> None:
     from tqdm import tqdm
 
+    serial = workers <= 1 or len(todo) <= 1
+    if serial:  # the policy and the scenes load before the bar, which a failure never shows
+        _init_worker(str(suite.path), policy_spec, policy=built)
     bar = tqdm(total=total, initial=total - len(todo), desc="eval", unit="ep", disable=not progress)
     tally = {"ok": 0, "n": 0, "err": 0, "t0": time.perf_counter()}
 
@@ -176,8 +199,7 @@ def _execute(
         )
         bar.update(1)
 
-    if workers <= 1 or len(todo) <= 1:
-        _init_worker(str(suite.path), policy_spec)
+    if serial:
         for v, arm in todo:
             record(_run_job(v.id, arm, replan))
     else:
@@ -191,7 +213,7 @@ def _execute_pool(
     ctx = get_context("spawn")
     # Mesa lavapipe starts a rasteriser thread per core in every worker; share the cores instead.
     render_threads = max(1, (os.cpu_count() or 1) // workers)
-    init_args = (str(suite.path), policy_spec, 1, render_threads)
+    init_args = (str(suite.path), policy_spec, 1, render_threads)  # the spec, not the object
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
     ) as pool:

@@ -182,7 +182,7 @@ def select_episodes(episodes: pd.DataFrame, args: InspectArgs) -> pd.DataFrame:
 
 def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
     """The suite, policy and replan interval of a run, checked against what the run stored."""
-    from bench.policies import load_policy, policy_identity
+    from bench.policies import load_policy, parse_import_spec, policy_identity
     from bench.suite import load_suite
 
     where = f"run {info['run_id']} ({info['name']})"
@@ -203,13 +203,17 @@ def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
     replan = config.get("replan")
     if not isinstance(replan, int) or replan < 1:
         raise UserError(f"{where}: config.replan must be a positive integer, got {replan!r}")
-    identity = policy_identity(info["policy"])
+    spec = info["policy"]
+    # An import spec's identity includes the weights_hash of the object it builds, so it is built
+    # first; a checkpoint is loaded only once its files are known to be the evaluated ones.
+    policy = load_policy(spec, suite) if parse_import_spec(spec) else None
+    identity = policy_identity(spec, policy)
     if config.get("policy") not in (None, identity):
         raise UserError(
-            f"{where}: policy {info['policy']!r} is now {identity}, the run evaluated "
+            f"{where}: policy {spec!r} is now {identity}, the run evaluated "
             f"{config['policy']}; its episodes cannot be replayed with it"
         )
-    return suite, load_policy(info["policy"]), replan
+    return suite, policy if policy is not None else load_policy(spec, suite), replan
 
 
 # -- recording one episode -----------------------------------------------------------------------

@@ -9,7 +9,7 @@ from typing import Any
 
 import yaml
 
-from bench.errors import ConfigError
+from bench.errors import ConfigError, DuplicateKeyError
 
 
 class Checker:
@@ -86,13 +86,79 @@ def join(path: str, key: str) -> str:
 
 
 def read_yaml(path: str | Path) -> Any:
-    """Reads a YAML file; a missing file or a syntax error becomes a ConfigError."""
+    """Reads a YAML file; a missing file, a syntax error or a duplicate key becomes a ConfigError.
+
+    Plain `yaml.safe_load` keeps the last of two equal keys and drops the first without a word,
+    so a suite listing `PickCube-v1:` twice would lose a task; here any repeated key, at any depth,
+    is refused with both of its lines.
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(str(path), "", "expected an existing YAML file")
+    loader = yaml.SafeLoader(path.read_text())
     try:
-        return yaml.safe_load(path.read_text())
+        node = loader.get_single_node()
+        if node is None:  # an empty file
+            return None
+        _refuse_duplicate_keys(loader, node, str(path))
+        return loader.construct_document(node)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else ""
         raise ConfigError(str(path), where, f"expected valid YAML ({err})") from None
+    finally:
+        loader.dispose()
+
+
+MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def _refuse_duplicate_keys(loader: yaml.SafeLoader, root: yaml.Node, file: str) -> None:
+    """Walks the composed node tree (before construction, where every key and its line are still
+    visible) and raises DuplicateKeyError for the repeated key that comes first in the file.
+
+    Merge keys (`<<: *anchor`) are not compared: overriding a merged key is what they are for.
+    An anchored node is checked once, where it is defined.
+    """
+    seen: set[int] = set()
+    found: list[DuplicateKeyError] = []
+    stack: list[tuple[yaml.Node, str]] = [(root, "")]
+    while stack:
+        node, path = stack.pop()
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            stack += [(item, f"{path}[{i}]") for i, item in enumerate(node.value)]
+        elif isinstance(node, yaml.MappingNode):
+            stack += _check_mapping(loader, node, path, file, found)
+    if found:
+        raise min(found, key=lambda err: err.line)
+
+
+def _check_mapping(
+    loader: yaml.SafeLoader,
+    node: yaml.MappingNode,
+    path: str,
+    file: str,
+    found: list[DuplicateKeyError],
+) -> list[tuple[yaml.Node, str]]:
+    """Appends the repeated keys of one mapping to `found`; returns its values to visit, with
+    their field paths."""
+    first: dict[Any, int] = {}
+    children: list[tuple[yaml.Node, str]] = []
+    for key_node, value_node in node.value:
+        if key_node.tag == MERGE_TAG:
+            continue
+        if not isinstance(key_node, yaml.ScalarNode):  # left to the constructor (unhashable)
+            children.append((value_node, join(path, "?")))
+            continue
+        # Keys compare as the values they construct to: `1` and `0x1` are the same key.
+        key = loader.construct_object(key_node)
+        line = key_node.start_mark.line + 1
+        if key in first:
+            found.append(DuplicateKeyError(file, path, key, line, first[key]))
+        else:
+            first[key] = line
+        children.append((value_node, join(path, str(key))))
+    return children

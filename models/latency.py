@@ -38,9 +38,12 @@ def compare_latency(
     Fast-WAM / ARPS."""
     dev = pick_device(device)
     variants = {
-        "arps": replace(cfg, interface="arps", teacher="none", state_loss="both"),
+        "arps": replace(
+            cfg, interface="arps", teacher="none", state_loss="both", image_size=image_size
+        ),
         "fast_wam": replace(
             cfg,
+            image_size=image_size,
             interface="fast_wam",
             teacher="none",
             state_loss="both",

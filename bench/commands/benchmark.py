@@ -209,11 +209,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     sub = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
     for bench in BENCHMARKS:
-        p = sub.add_parser(bench.name, help=bench.help, description=bench.help)
+        # argparse %-formats `help` (never a plain description), so a literal % is doubled there.
+        p = sub.add_parser(bench.name, help=escape_percent(bench.help), description=bench.help)
         bench.add_arguments(p)
         p.set_defaults(func=lambda args, bench=bench: _print(bench.run(args)))
     everything = sub.add_parser("all", help="every benchmark with its default arguments")
     everything.set_defaults(func=run_all)
+
+
+def escape_percent(text: str) -> str:
+    """`text` as an argparse help string: argparse expands `%(default)s`-style fields in help, so
+    the `%` of "10 % slower" would otherwise swallow the following characters into a format."""
+    return text.replace("%", "%%")
 
 
 def _print(lines: list[str]) -> int:

@@ -13,7 +13,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "episode to the results store as it finishes. Resumable.",
     )
     p.add_argument("suite", help="suite YAML file")
-    p.add_argument("--policy", required=True, help="expert, random, or a checkpoint directory")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="expert, random, a checkpoint directory, or module.path:factory[?key=value&...] "
+        "(any object with the Policy protocol; docs/policies.md)",
+    )
     p.add_argument(
         "--category",
         action="append",
@@ -22,7 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", action="append", help="only this task (repeatable)")
     p.add_argument("--workers", type=int, default=1, help="persistent worker processes")
     p.add_argument("--results", default="results", help="results directory (default results/)")
-    p.add_argument("--name", help="run name (default: the policy spec)")
+    p.add_argument(
+        "--name", help="run name (default: the checkpoint's directory name or module.factory)"
+    )
     p.add_argument("--axis", default="adhoc", help="table axis stored with the run")
     p.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
     p.add_argument(
@@ -32,12 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from bench.evaluate import evaluate
+    from bench.policies import default_run_name
     from bench.store import Store
 
-    name = args.name or Path(args.policy).name
+    name = args.name or default_run_name(args.policy)
     run_id = evaluate(
         args.suite,
         args.policy,

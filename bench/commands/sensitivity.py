@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "else fixed, flow-matching noise included, and prints the RMS change of the executed "
         "part of the chunk, the same relative to the proprio swap, the spread of the context "
         "features the action head reads (Z_t for ARPS) and the open-loop error, each with a "
-        "95%% bootstrap interval over windows. A blind policy scores 0 on every image swap.",
+        "95 % bootstrap interval over windows. A blind policy scores 0 on every image swap.",
     )
     p.add_argument("checkpoints", nargs="+", help="checkpoint directories (train --out)")
     p.add_argument("--data", required=True, help="dataset directory (perturbation-suite collect)")

@@ -10,7 +10,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "table",
         help="ablation table of the results store (Markdown, CSV, LaTeX, PNG plots)",
         description="Success per in-domain task and perturbation category for every run of one "
-        "suite, with 95%% Wilson intervals, Δ vs the `default` run with exact McNemar tests, the "
+        "suite, with 95 % Wilson intervals, Δ vs the `default` run with exact McNemar tests, the "
         "matched clean control arm, and plots. Writes OUT/ablation_table.{md,csv,tex} and "
         "OUT/ablation_{categories,levels}.png.",
     )
