@@ -2,9 +2,9 @@
 # 100 PushCube demonstrations at 64 px reaches the issue bar (>= 60 % in-domain) with it; the
 # ablation grid trains its rows at this scale with the budget its grid file sets (`train:`).
 # Two video layers (l = 1): at width 32 the video objective over 2 x 128 future tokens is most
-# of a step's cost, and two layers at 1,500 steps learned more in the same time than four
+# of a step's cost, and two layers at 1,400-1,500 steps learned more in the same time than four
 # layers at 1,000 (docs/models.md, "Why the policies were blind").
-description: Tiny ARPS policy (width 32, 2 video layers, l = 1), 1,500 steps of 16 windows.
+description: Tiny ARPS policy (width 32, 2 video layers, l = 1), 1,400 steps of 16 windows.
 model:
   width: 32
   head_dim: 16
@@ -20,7 +20,7 @@ model:
   action_layers: 3
   text_dim: 128
 train:
-  steps: 1500
+  steps: 1400
   batch_size: 16
   lr: 1.0e-3
   threads: 1
