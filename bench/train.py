@@ -586,18 +586,7 @@ class MetricsLog:
     def __init__(self, path: Path, keep_through: int) -> None:
         self.path = path
         self.last: dict[str, float] = {}
-        rows = []
-        if path.is_file():
-            for line in path.read_text().splitlines():
-                try:
-                    row = json.loads(line)
-                except ValueError:
-                    continue  # a line cut by a kill
-                if row.get("step", 0) <= keep_through:
-                    rows.append(row)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-        os.replace(tmp, path)
+        _write_jsonl_atomic(path, _jsonl_rows_through(path, keep_through))
 
     def write(self, row: dict[str, float]) -> None:
         self.last = {k: round(v, 6) if isinstance(v, float) else v for k, v in row.items()}
@@ -626,19 +615,28 @@ def _log_sensitivity(trainer: Trainer, probe: Any, out_dir: Path, step: int) -> 
 
     report = measure(trainer.model, draw_windows(probe, PROBE_WINDOWS, trainer.cfg.seed))
     path = out_dir / "sensitivity.jsonl"
-    rows = path.read_text().splitlines() if path.is_file() else []
-    kept = [r for r in rows if r.strip() and _row_step(r) < step]  # a resume recomputes the rest
-    kept.append(json.dumps({"step": step, **report.to_dict()}))
+    rows = _jsonl_rows_through(path, step - 1)  # a resume recomputes the rest
+    _write_jsonl_atomic(path, [*rows, {"step": step, **report.to_dict()}])
+
+
+def _jsonl_rows_through(path: Path, last_step: int) -> list[dict[str, Any]]:
+    """The rows of a JSON-lines log up to `last_step`; a line cut by a kill is dropped."""
+    rows = []
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue
+            if row.get("step", 0) <= last_step:
+                rows.append(row)
+    return rows
+
+
+def _write_jsonl_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(r + "\n" for r in kept))
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     os.replace(tmp, path)
-
-
-def _row_step(line: str) -> int:
-    try:
-        return int(json.loads(line).get("step", 0))
-    except ValueError:
-        return 1 << 62  # a line cut by a kill: dropped
 
 
 def _save_snapshot(trainer: Trainer, out_dir: Path, step: int) -> Path:

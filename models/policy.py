@@ -185,14 +185,7 @@ class ArpsPolicy(nn.Module):
         """
         cfg, dev = self.cfg, self.device
         stage = timer or (lambda _name: nullcontext())
-        with stage("latent_encoding"):
-            image = to_unit_range(frames.to(dev))
-            current = self.tokenizer.tokenize(image)
-            text = self.embed_text(instructions)
-        with stage("video_prefill"):
-            h = self.video.encode_current(current, text, cfg.feature_layer, image)
-        with stage("state_predictor"):
-            features, _ = self.interface(h)
+        features, text = self._encode(frames, instructions, timer)
         with stage("action_denoising"):
             kvs = self.action.context(text, proprio.to(dev), features)
             if noise is None:
@@ -207,12 +200,22 @@ class ArpsPolicy(nn.Module):
     ) -> torch.Tensor:
         """The visual context the action expert reads (Z_t for ARPS, the dense tokens for the
         dense interfaces) for uint8 frames [B, 2, H, W, 3]; proprio is not part of it."""
-        image = to_unit_range(frames.to(self.device))
-        current = self.tokenizer.tokenize(image)
-        h = self.video.encode_current(
-            current, self.embed_text(instructions), self.cfg.feature_layer, image
-        )
-        return self.interface(h)[0]
+        return self._encode(frames, instructions)[0]
+
+    def _encode(
+        self, frames: torch.Tensor, instructions: Sequence[str], timer: Timer | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The inference path up to the action expert: (interface features, text embedding)."""
+        stage = timer or (lambda _name: nullcontext())
+        with stage("latent_encoding"):
+            image = to_unit_range(frames.to(self.device))
+            current = self.tokenizer.tokenize(image)
+            text = self.embed_text(instructions)
+        with stage("video_prefill"):
+            h = self.video.encode_current(current, text, self.cfg.feature_layer, image)
+        with stage("state_predictor"):
+            features, _ = self.interface(h)
+        return features, text
 
     def inference_state_dict(self) -> dict[str, torch.Tensor]:
         """The parameters inference uses (what `ArpsPolicy(cfg, inference_only=True)` holds)."""
