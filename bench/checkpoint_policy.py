@@ -3,7 +3,9 @@
 Loads with JSON and safetensors only (no pickle): `config.json` gives the model fields and the
 normalisation statistics, `model.safetensors` the inference weights (no decoding heads, the video
 expert only up to the layer inference runs). Runs torch on one thread: it lives in evaluation
-worker processes, one per core.
+worker processes, one per core. On `device="cuda"` the model runs on the GPU; the weights are read
+on the CPU first (a checkpoint does not remember where it was trained) and actions always come
+back as numpy arrays on the CPU.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file
 
+from bench.devices import resolve_device
 from bench.errors import UserError
 from bench.policy import Observation
 from models.config import ModelConfigError, PolicyConfig
@@ -32,6 +35,7 @@ class CheckpointPolicy:
     def __init__(self, path: str | Path, device: str = "cpu") -> None:
         torch.set_num_threads(1)
         self.path = Path(path)
+        self.device = resolve_device(device)
         config = _read_config(self.path / "config.json")
         weights = self.path / "model.safetensors"
         if not weights.is_file():
@@ -44,14 +48,14 @@ class CheckpointPolicy:
         self.name = f"{kind}:{self.path.name}"
         self.model = build_policy(self.cfg, inference_only=True)
         try:
-            self.model.load_state_dict(load_file(str(weights), device=device), strict=True)
+            self.model.load_state_dict(load_file(str(weights), device="cpu"), strict=True)
         except RuntimeError as err:
             first = str(err).splitlines()[1].strip() if "\n" in str(err) else str(err)
             raise UserError(
                 f"{weights}: the weights do not fit the model config.json describes ({first}); "
                 "a checkpoint written by an older version of the model code must be retrained"
             ) from None
-        self.model.to(device).eval()
+        self.model.to(self.device).eval()
         # The predictive state Z_t of the last query ([M, C]; ARPS only), for recordings.
         self.last_state: np.ndarray | None = None
         if self.cfg.architecture == "arps" and self.cfg.interface == "arps":

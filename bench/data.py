@@ -25,6 +25,7 @@ import numpy as np
 from bench.errors import UserError
 from bench.policy import Observation
 from bench.suite import IN_DOMAIN, Suite, Variant, load_suite
+from bench.tasks import make_expert
 from bench.timeline import sample_indices
 
 CHUNK = 32
@@ -176,6 +177,7 @@ def collect(
     for t in tasks:
         if t not in suite.tasks:
             raise UserError(f"task {t!r} is not in suite {suite_path}")
+        make_expert(t)  # UserError naming a task without a scripted expert, before any work
     report = CollectReport(out)
     start = time.perf_counter()
     todo = _plan(out, tasks, episodes_per_task, report)

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.errors import UserError
 from bench.policy import Observation
 from bench.robot import ROBOT_UID
 from bench.suite import Suite, Variant
@@ -25,14 +26,20 @@ _CLASSES: dict[str, type] = {}
 
 
 def task_class(env_id: str) -> type:
-    """The perturbable subclass of a registered ManiSkill task."""
+    """The perturbable subclass of a registered ManiSkill task (UserError when not registered)."""
     if env_id not in _CLASSES:
         import mani_skill.envs  # noqa: F401  - registers the tasks
         from mani_skill.utils.registration import REGISTERED_ENVS
 
         from bench.perturb.scene import perturbable
 
-        _CLASSES[env_id] = perturbable(REGISTERED_ENVS[env_id].cls, env_id)
+        if env_id not in REGISTERED_ENVS:
+            raise UserError(
+                f"task {env_id} is not a registered ManiSkill env: register it with "
+                "mani_skill.utils.registration.register_env in a module the suite's task adapter "
+                "imports"
+            )
+        _CLASSES[env_id] = perturbable(REGISTERED_ENVS[env_id].cls)
     return _CLASSES[env_id]
 
 
@@ -47,7 +54,7 @@ class SuiteEnv:
     """One task of a suite as a single-scene CPU environment.
 
     Args:
-        suite: the parsed suite (cameras, task settings).
+        suite: the parsed suite (cameras, task settings and the task's adapter).
         task: the ManiSkill env id.
         depth: also render third-person depth (uint16 millimetres) in observations.
     """
@@ -55,12 +62,14 @@ class SuiteEnv:
     def __init__(self, suite: Suite, task: str, depth: bool = False) -> None:
         spec = suite.tasks[task]
         self.suite, self.task, self.spec, self.depth = suite, task, spec, depth
+        self.adapter = spec.adapter
         cam = suite.cameras["third_person"]
         wrist = suite.cameras["wrist"]
         # Observations are assembled here on demand (render / proprio / privileged), and success
         # comes from the task's own evaluate() in `info`: ManiSkill's per-step observation and
         # dense reward would be computed and thrown away (about 1.7 of 8 ms a step).
         self._env = task_class(task)(
+            task_adapter=spec.adapter,
             obs_mode="none",
             reward_mode="none",
             control_mode=spec.control_mode,
@@ -163,18 +172,13 @@ class SuiteEnv:
         return np.concatenate([qpos[:7], tcp, [qpos[7] + qpos[8]]]).astype(np.float32)
 
     def privileged(self) -> dict[str, Any]:
-        """Simulator state for the scripted expert and for analyses (never fed to learners)."""
-        from bench.perturb.scene import TASK_OBJECTS
-
+        """Simulator state for the scripted expert and for analyses (never fed to learners):
+        TCP, the adapter's object / goal / other actors (`TaskAdapter.privileged`), gripper."""
         env = self._env
-        obj_name, goal_name = TASK_OBJECTS[self.task]
-        obj, goal = getattr(env, obj_name), getattr(env, goal_name)
         return {
             "tcp_pos": env.agent.tcp_pose.p[0].cpu().numpy().astype(np.float64),
-            "obj_pos": obj.pose.p[0].cpu().numpy().astype(np.float64),
-            "obj_quat": obj.pose.q[0].cpu().numpy().astype(np.float64),
-            "goal_pos": goal.pose.p[0].cpu().numpy().astype(np.float64),
-            "is_grasped": bool(env.agent.is_grasping(obj)[0]),
+            "tcp_quat": env.agent.tcp_pose.q[0].cpu().numpy().astype(np.float64),
+            **self.adapter.privileged(env),
             "gripper": float(env.agent.robot.get_qpos()[0, 7:9].sum()),
             "step": self.steps,
         }

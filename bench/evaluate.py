@@ -18,6 +18,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from bench.devices import resolve_device
 from bench.envs import SCENE_CATEGORIES
 from bench.errors import UserError
 from bench.policies import load_policy, policy_identity, prepare_policy
@@ -70,8 +71,10 @@ def _init_worker(
     threads: int = 1,
     render_threads: int | None = None,
     policy: Policy | None = None,
+    device: str = "cpu",
 ) -> None:
-    """Sets up one evaluation process: its scenes and its own policy, built from the spec.
+    """Sets up one evaluation process: its scenes and its own policy, built from the spec (a
+    checkpoint on `device`).
 
     Worker processes are spawned, so what reaches them is the spec string (in `initargs`), never
     a policy object: each builds its own, and a policy need not be picklable. `policy` is the one
@@ -93,7 +96,7 @@ def _init_worker(
             _WORKER["pool"].close()
         _WORKER.update(pool=EnvPool(suite), pool_key=key)
     if policy is None:
-        policy = load_policy(policy_spec, suite)
+        policy = load_policy(policy_spec, suite, device)
     _WORKER.update(suite=suite, policy=policy)
 
 
@@ -127,6 +130,7 @@ def evaluate(
     clean_arm: bool = True,
     progress: bool = True,
     replan: int = 8,
+    device: str = "cpu",
 ) -> str:
     """Evaluates `policy_spec` on a suite; returns run_id.
 
@@ -135,8 +139,10 @@ def evaluate(
     with its message alone. `config` is stored with the run (the table groups rows by
     `config["axis"]`); the policy's identity (for an import spec: the spec and the object's
     `weights_hash`), the replan interval and the episode selection are added to it so that a
-    different policy or protocol is a different run.
+    different policy or protocol is a different run. `device` (cpu, cuda or auto) is where a
+    checkpoint policy runs in every worker; it is not part of the run's identity.
     """
+    device = resolve_device(device)
     suite = load_suite(suite_path)
     jobs = plan_episodes(suite, categories, tasks, clean_arm)
     built = prepare_policy(policy_spec, suite)
@@ -155,8 +161,9 @@ def evaluate(
     store.set_status(run_id, "running")
     try:
         _execute(
-            store, run_id, suite, policy_spec, built, todo, workers, replan, progress, len(jobs)
-        )
+            store, run_id, suite, policy_spec, built, todo, workers, replan, progress, len(jobs),
+            device,
+        )  # fmt: skip
     except KeyboardInterrupt:
         store.set_status(run_id, "interrupted")
         raise
@@ -178,12 +185,13 @@ def _execute(
     replan: int,
     progress: bool,
     total: int,
+    device: str = "cpu",
 ) -> None:
     from tqdm import tqdm
 
     serial = workers <= 1 or len(todo) <= 1
     if serial:  # the policy and the scenes load before the bar, which a failure never shows
-        _init_worker(str(suite.path), policy_spec, policy=built)
+        _init_worker(str(suite.path), policy_spec, policy=built, device=device)
     bar = tqdm(total=total, initial=total - len(todo), desc="eval", unit="ep", disable=not progress)
     tally = {"ok": 0, "n": 0, "err": 0, "t0": time.perf_counter()}
 
@@ -203,17 +211,24 @@ def _execute(
         for v, arm in todo:
             record(_run_job(v.id, arm, replan))
     else:
-        _execute_pool(suite, policy_spec, todo, workers, replan, record)
+        _execute_pool(suite, policy_spec, todo, workers, replan, record, device)
     bar.close()
 
 
 def _execute_pool(
-    suite: Suite, policy_spec: str, todo: list[Job], workers: int, replan: int, record: Any
+    suite: Suite,
+    policy_spec: str,
+    todo: list[Job],
+    workers: int,
+    replan: int,
+    record: Any,
+    device: str = "cpu",
 ) -> None:
     ctx = get_context("spawn")
     # Mesa lavapipe starts a rasteriser thread per core in every worker; share the cores instead.
     render_threads = max(1, (os.cpu_count() or 1) // workers)
-    init_args = (str(suite.path), policy_spec, 1, render_threads)  # the spec, not the object
+    # The spec, not the object; each worker loads its own (a checkpoint on `device`).
+    init_args = (str(suite.path), policy_spec, 1, render_threads, None, device)
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
     ) as pool:

@@ -382,11 +382,38 @@ def _ray_task(job: Job, backend: Backend, events: Any, threads: int, log_path: s
     return _work(job, backend, events.put_nowait, threads, Path(log_path))
 
 
+TORCH_KINDS = frozenset({"teacher", "cache", "train"})
+
+
+def ray_options(job: Job, total_cpus: int, total_gpus: float) -> dict[str, Any]:
+    """The Ray task options of a job: its CPU and GPU requests, capped at the cluster's size so
+    that no job is unschedulable."""
+    return {"num_cpus": min(job.cpus, total_cpus), "num_gpus": min(job.gpus, total_gpus),
+            "name": job.label}  # fmt: skip
+
+
+def task_threads(job: Job, threads: int) -> int:
+    """torch/OpenMP threads of a Ray task: the executor's share of the cores for the jobs that
+    run torch models (teachers, caches, training, a trained row's evaluation), else the cores
+    the job requested (collection, the untrained reference rows)."""
+    runs_torch = job.kind in TORCH_KINDS or (job.kind == "eval" and bool(job.deps))
+    return threads if runs_torch else job.cpus
+
+
 class RayExecutor:
-    """Submits jobs as Ray tasks to a cluster (`address`) or to a local instance it starts."""
+    """Submits jobs as Ray tasks to a cluster (`address`) or to a local instance it starts.
+
+    `gpus` is the largest GPU request of the jobs (`--gpus-per-train`); a cluster without GPUs
+    refuses it at once (a UserError) rather than leaving those jobs unschedulable.
+    """
 
     def __init__(
-        self, backend: Backend, threads: int, address: str | None = None, num_cpus: int = 2
+        self,
+        backend: Backend,
+        threads: int,
+        address: str | None = None,
+        num_cpus: int = 2,
+        gpus: float = 0.0,
     ) -> None:
         try:
             import ray
@@ -405,7 +432,14 @@ class RayExecutor:
             ray.init(**kwargs, runtime_env=env, include_dashboard=False, log_to_driver=False)
         resources = ray.cluster_resources()
         self.total_cpus = max(1, int(resources.get("CPU", 1)))
-        self.has_gpu = resources.get("GPU", 0) > 0
+        self.total_gpus = float(resources.get("GPU", 0))
+        if gpus > 0 and self.total_gpus == 0:
+            if self._started:
+                ray.shutdown()
+            raise UserError(
+                f"--gpus-per-train {gpus:g}: the Ray cluster has no GPU (its resources: "
+                f"{resources.get('CPU', 0):g} CPU); leave the option at 0 there"
+            )
         self.capacity = self.total_cpus
         self._events = Queue(actor_options={"num_cpus": 0})
         self._remote = ray.remote(max_calls=1, max_retries=0)(_ray_task)
@@ -415,11 +449,9 @@ class RayExecutor:
         return self.capacity - len(self._refs)
 
     def submit(self, job: Job, log_path: Path) -> None:
-        # Requests are capped at the cluster's size so that no job is unschedulable.
-        options = {"num_cpus": min(job.cpus, self.total_cpus), "name": job.label,
-                   "num_gpus": job.gpus if self.has_gpu else 0}  # fmt: skip
+        options = ray_options(job, self.total_cpus, self.total_gpus)
         ref = self._remote.options(**options).remote(
-            job, self.backend, self._events, self.threads if job.gpus else job.cpus, str(log_path)
+            job, self.backend, self._events, task_threads(job, self.threads), str(log_path)
         )
         self._refs[ref] = job.key
 

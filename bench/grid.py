@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.errors import ConfigError
+from bench.errors import ConfigError, UserError
 from bench.schema import Checker, join, read_yaml
 from models.config import ARCHITECTURES, STEMS
 
@@ -141,6 +141,10 @@ class Grid:
     """Worker processes of the collection job."""
     eval: EvalOptions
     """Evaluation options of every row."""
+    run_rows: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Profile -> the row or axis names a run of that profile covers when `--only` is not given
+    (a profile without an entry runs every row): the embedded default's time budget fits a few
+    rows, the full grid is one `--only all` or another profile away."""
     train: dict[str, dict[str, int | float]] = field(default_factory=dict)
     """Profile -> training fields (`steps`, `batch_size`, ...) every trained row of the grid
     uses in place of the profile's: the grid's own budget (many rows share a time budget that
@@ -149,6 +153,29 @@ class Grid:
     def train_overrides(self, profile: str) -> dict[str, int | float]:
         """The grid's training fields for `profile` (empty: the profile's own)."""
         return dict(self.train.get(profile, {}))
+
+    def selected_rows(self, profile: str, only: tuple[str, ...] = ()) -> list[Row]:
+        """The rows a run of `profile` covers: `only` (row or axis names; `all` for every row),
+        else the grid's `rows:` entry for the profile, else every row. Unknown names raise
+        ConfigError (from the grid file) or UserError (from `--only`)."""
+        rows = self.rows()
+        if only == ("all",):
+            return rows
+        names = only or self.run_rows.get(profile, ())
+        if not names:
+            return rows
+        known = {r.name for r in rows} | {r.axis for r in rows}
+        unknown = [name for name in names if name not in known]
+        if unknown:
+            listed = ", ".join(r.name for r in rows)
+            if only:
+                raise UserError(
+                    f"--only {','.join(unknown)}: no such row or axis in {self.path} "
+                    f"(rows: {listed}; or `all`)"
+                )
+            expected = f"row or axis names of the grid ({listed}), got {unknown}"
+            raise ConfigError(str(self.path), join("rows", profile), expected)
+        return [r for r in rows if r.name in names or r.axis in names]
 
     def rows(self) -> list[Row]:
         """Every table row: the default, each axis variant, the products, then the baselines."""
@@ -201,7 +228,8 @@ def load_grid(path: str | Path) -> Grid:
     top = c.mapping(
         read_yaml(path), "", required=("defaults", "axes", "demos"),
         optional=(
-            "description", "suite", "profile", "seeds", "baselines", "products", "eval", "train"
+            "description", "suite", "profile", "seeds", "baselines", "products", "eval", "train",
+            "rows",
         ),
     )  # fmt: skip
     defaults = _parse_switches(c, top["defaults"], "defaults")
@@ -221,9 +249,12 @@ def load_grid(path: str | Path) -> Grid:
         demos_per_task=episodes,
         demo_workers=demo_workers,
         eval=_parse_eval(c, top.get("eval", {}) or {}),
+        run_rows=_parse_run_rows(c, top.get("rows", {}) or {}),
         train=_parse_train(c, top.get("train", {}) or {}),
     )
     _check_unique_names(c, grid)
+    for profile in grid.run_rows:
+        grid.selected_rows(profile)  # names checked against the rows
     return grid
 
 
@@ -346,6 +377,16 @@ def _parse_demos(c: Checker, raw: Any) -> tuple[dict[str, int], int]:
         str(p): c.integer(n, join("demos.episodes_per_task", str(p)), 1) for p, n in per.items()
     }
     return episodes, c.integer(demos.get("workers", 1), "demos.workers", 1, 256)
+
+
+def _parse_run_rows(c: Checker, raw: Any) -> dict[str, tuple[str, ...]]:
+    """`rows: {profile: [row or axis name, ...]}`."""
+    per = c.mapping(raw, "rows")
+    out: dict[str, tuple[str, ...]] = {}
+    for profile, names in per.items():
+        path = join("rows", str(profile))
+        out[str(profile)] = tuple(c.each(c.sequence(names, path), path, c.string))
+    return out
 
 
 GRID_TRAIN_FIELDS = {"steps": int, "batch_size": int, "snapshot_every": int, "lr": float}

@@ -9,12 +9,14 @@ and the code disagree; it is reported, never hidden.
 Entities, on the `step` timeline (state k is what the policy saw before action k):
 - `camera/third_person`, `camera/wrist`: the observation images at states 0..T (perturbed and
   corrupted exactly as the policy saw them).
-- `action/executed`: the action applied at step k, k = 0..T-1.
+- `action/executed`: the action applied at step k, k = 0..T-1, one series per dimension.
 - `action/predicted/q<step>`: the chunk predicted at the query of state `step`, laid over the
-  steps it would cover.
-- `success`: 1.0 or 0.0 after every step (states 1..T).
+  steps it would cover; every chunk's series share the legend entry `predicted`.
+- `success`: the rollout's success flag at states 0..T (0.0 at state 0, before any step).
 - `gripper/opening`, `gripper/grasped`, `world/ee_path`, `world/ee`, `world/object`,
   `world/goal`: gripper state and the end-effector path in 3D, at states 0..T.
+- `world/workspace`: the task's workspace on the table as a wireframe box, static; the 3D view's
+  eye looks at the box around it and the episode's positions.
 - `state/Z` (tokens x channels, uint8), `state/Z_pca` (the first 3 principal components of every
   token as RGB) and `state/Z_pc` (the 3 components of the mean token): the predictive state of
   ARPS policies at each query, when the policy exposes `last_state`.
@@ -49,6 +51,10 @@ TIMELINE = "step"
 APPLICATION_ID = "arps-bench"
 CAMERAS = ("third_person", "wrist")
 PCS = 3  # principal components of the predictive state shown per token
+PREDICTED = "predicted"  # the one legend entry of every predicted chunk's series
+WORKSPACE_HEIGHT = 0.4  # metres above the table top (z = 0) that the workspace box spans
+_EYE_DIRECTION = np.array([1.0, 0.9, 0.75])  # eye from the front right, above the table
+_EYE_DISTANCE = 2.6  # eye distance in half-diagonals of the framed box (fits a narrow panel)
 _NAMESPACE = uuid.UUID("5b0c3a53-6a40-4d7e-9a55-0e3f1b1f6c2a")  # recording ids from episode keys
 _PALETTE = ((230, 85, 65), (70, 160, 90), (65, 120, 220), (200, 160, 40), (150, 90, 200))
 
@@ -182,7 +188,7 @@ def select_episodes(episodes: pd.DataFrame, args: InspectArgs) -> pd.DataFrame:
 
 def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
     """The suite, policy and replan interval of a run, checked against what the run stored."""
-    from bench.policies import load_policy, parse_import_spec, policy_identity
+    from bench.policies import identity_needs_policy, load_policy, policy_identity
     from bench.suite import load_suite
 
     where = f"run {info['run_id']} ({info['name']})"
@@ -204,9 +210,10 @@ def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
     if not isinstance(replan, int) or replan < 1:
         raise UserError(f"{where}: config.replan must be a positive integer, got {replan!r}")
     spec = info["policy"]
-    # An import spec's identity includes the weights_hash of the object it builds, so it is built
-    # first; a checkpoint is loaded only once its files are known to be the evaluated ones.
-    policy = load_policy(spec, suite) if parse_import_spec(spec) else None
+    # An import spec's identity includes the weights_hash of the object it builds (a policy
+    # server's, its metadata), so it is built first; a checkpoint is loaded only once its files
+    # are known to be the evaluated ones.
+    policy = load_policy(spec, suite) if identity_needs_policy(spec) else None
     identity = policy_identity(spec, policy)
     if config.get("policy") not in (None, identity):
         raise UserError(
@@ -236,21 +243,25 @@ class EpisodeRecorder:
     def __init__(self, rec: Any) -> None:
         self.rec = rec
         self.ee_path: list[np.ndarray] = []
+        self.world_points: list[np.ndarray] = []  # every 3D position logged, for the framing
         self.states: list[tuple[int, np.ndarray]] = []  # (query step, Z [M, C])
         self.queries = 0
         self._state_step = -1  # last state index logged
         self._styled = False
 
     def on_query(self, step: int, obs: Observation, chunk: np.ndarray, policy: Any) -> None:
-        if self.queries == 0:
+        first = self.queries == 0
+        if first:
             self.rec.log("info/instruction", rr.TextDocument(obs.instruction), static=True)
         self.queries += 1
         self._log_state(step, obs)
+        if first:  # the rollout's success flag before its first step
+            self.rec.log("success", rr.Scalars([0.0]))
         self._style_actions(chunk.shape[1])
         entity = f"action/predicted/q{step:04d}"
-        names = [f"{n} (chunk @{step})" for n in action_names(chunk.shape[1])]
+        dim = chunk.shape[1]
         self.rec.log(
-            entity, rr.SeriesLines(colors=_colors(len(names), 110), names=names), static=True
+            entity, rr.SeriesLines(colors=_colors(dim, 110), names=[PREDICTED] * dim), static=True
         )
         self.rec.send_columns(
             entity,
@@ -276,10 +287,9 @@ class EpisodeRecorder:
         if self._styled:
             return
         self._styled = True
-        names = action_names(dim)
         self.rec.log(
             "action/executed",
-            rr.SeriesLines(colors=_colors(dim), names=[f"{n} executed" for n in names], widths=2.5),
+            rr.SeriesLines(colors=_colors(dim), names=action_names(dim), widths=2.5),
             static=True,
         )
         self.rec.log("success", rr.SeriesLines(names=["success"], widths=2.5), static=True)
@@ -306,10 +316,12 @@ class EpisodeRecorder:
         self.rec.log(
             "world/ee", rr.Points3D([proprio[7:10]], radii=0.008, colors=[(240, 240, 240)])
         )
+        self.world_points.append(proprio[7:10])
         for name, color in (("obj_pos", (220, 40, 40)), ("goal_pos", (40, 200, 60))):
             if name in priv:
                 entity = "world/object" if name == "obj_pos" else "world/goal"
                 self.rec.log(entity, rr.Points3D([priv[name]], radii=0.015, colors=[color]))
+                self.world_points.append(np.asarray(priv[name], np.float64)[:3])
 
     def finish(self) -> None:
         """Logs the predictive states, normalised over the whole episode."""
@@ -372,31 +384,103 @@ def state_pca(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return proj.reshape(q, m, PCS), rgb.reshape(q, m, 1, PCS)
 
 
-def episode_blueprint(has_state: bool) -> Any:
-    """Cameras side by side, actions and success below them, text and 3D to the side."""
+Box = tuple[np.ndarray, np.ndarray]  # lower and upper corners (x, y, z), metres
+
+
+def workspace_box(env: Any) -> Box:
+    """The task's workspace: its adapter's x and y ranges on the table, from the table top up."""
+    from bench.tasks import DEFAULT_WORKSPACE
+
+    (x0, x1), (y0, y1) = getattr(getattr(env, "adapter", None), "workspace", DEFAULT_WORKSPACE)
+    return np.array([x0, y0, 0.0]), np.array([x1, y1, WORKSPACE_HEIGHT])
+
+
+def log_workspace(rec: Any, box: Box) -> None:
+    """The world's up axis (+z) and the workspace as a faint wireframe box, both static."""
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    lo, hi = box
+    rec.log(
+        "world/workspace",
+        rr.Boxes3D(
+            mins=[lo],
+            sizes=[hi - lo],
+            colors=[(150, 150, 150)],
+            radii=0.001,
+            fill_mode="MajorWireframe",
+        ),
+        static=True,
+    )
+
+
+def framed_box(workspace: Box, points: list[np.ndarray]) -> Box:
+    """The smallest box holding the workspace and every position of the episode."""
+    if not points:
+        return workspace
+    stacked = np.stack([*points, *workspace])
+    return stacked.min(axis=0), stacked.max(axis=0)
+
+
+def workspace_eye(box: Box) -> Any:
+    """An orbital eye that looks at the centre of `box` from the front right and sees all of it."""
+    lo, hi = box
+    centre, radius = (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 0.05)
+    direction = _EYE_DIRECTION / np.linalg.norm(_EYE_DIRECTION)
+    return rrb.EyeControls3D(
+        kind=rrb.Eye3DKind.Orbital,
+        position=centre + _EYE_DISTANCE * radius * direction,
+        look_target=centre,
+        eye_up=(0.0, 0.0, 1.0),
+    )
+
+
+def step_axis(steps: int) -> Any:
+    """The time axis of every plot: steps 0..`steps`, the same range in each view.
+
+    Each view holds its own copy of the range (`LinkToGlobal` would read the viewer's global
+    range instead, which a recording cannot set).
+    """
+    return rrb.TimeAxis(
+        view_range=rr.TimeRange(
+            start=rr.TimeRangeBoundary.absolute(seq=0),
+            end=rr.TimeRangeBoundary.absolute(seq=max(steps, 1)),
+        ),
+    )
+
+
+def episode_blueprint(has_state: bool, steps: int, box: Box) -> Any:
+    """Cameras side by side, actions above success (one time axis), text and 3D to the side.
+
+    Every plot shows steps 0..`steps` (one range, so their axes line up); the 3D eye frames `box`.
+    """
+    axis = step_axis(steps)
     side_views: list[Any] = [
-        rrb.Spatial3DView(origin="world", name="end-effector path"),
-        rrb.TimeSeriesView(origin="gripper", name="gripper"),
+        rrb.Spatial3DView(
+            origin="world", name="end-effector path", eye_controls=workspace_eye(box)
+        ),
+        rrb.TimeSeriesView(origin="gripper", name="gripper", axis_x=axis),
     ]
     if has_state:
         side_views += [
             rrb.Spatial2DView(origin="state/Z", name="Z (tokens x channels)"),
             rrb.Spatial2DView(origin="state/Z_pca", name="Z: 3 PCs per token"),
-            rrb.TimeSeriesView(origin="state/Z_pc", name="Z: PCs of the mean token"),
+            rrb.TimeSeriesView(origin="state/Z_pc", name="Z: PCs of the mean token", axis_x=axis),
         ]
     main = rrb.Vertical(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="camera/third_person", name="third person (policy input)"),
             rrb.Spatial2DView(origin="camera/wrist", name="wrist (policy input)"),
         ),
-        rrb.Horizontal(
-            rrb.TimeSeriesView(origin="action", name="actions: predicted chunks and executed"),
-            rrb.TimeSeriesView(
-                origin="success", name="success", axis_y=rrb.ScalarAxis(range=(-0.05, 1.05))
-            ),
-            column_shares=[3, 1],
+        rrb.TimeSeriesView(
+            origin="action", name="actions: executed (bold), predicted chunks", axis_x=axis
         ),
-        row_shares=[3, 2],
+        rrb.TimeSeriesView(
+            origin="success",
+            name="success",
+            axis_x=axis,
+            axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
+            plot_legend=rrb.PlotLegend(visible=False),
+        ),
+        row_shares=[5, 3, 1],
     )
     side = rrb.Vertical(
         rrb.Tabs(
@@ -433,11 +517,14 @@ def record_episode(
         rec.save(tmp)
         rec.send_recording_name(f"{header.get('run_name', 'replay')} {played.id} {arm}")
         rec.log("info/variant", _variant_text(played, arm, replan, header), static=True)
+        workspace = workspace_box(env)
+        log_workspace(rec, workspace)
         recorder = EpisodeRecorder(rec)
         outcome = run_episode(env, policy, played, replan=replan, arm=arm, observer=recorder)
         recorder.finish()
         rec.log("info/episode", _episode_text(outcome, header), static=True)
-        rec.send_blueprint(episode_blueprint(bool(recorder.states)))
+        box = framed_box(workspace, recorder.world_points)
+        rec.send_blueprint(episode_blueprint(bool(recorder.states), outcome.steps, box))
         rec.flush()
         rec.disconnect()  # closes the file and writes its footer
         os.replace(tmp, path)
@@ -630,6 +717,41 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingTables:
     return RecordingTables(temporal, static, len(reader.blueprints()))
 
 
+def read_blueprint(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """The views of a recording's blueprint, by display name (the view id when it has none).
+
+    Each view maps `class` (`3D`, `TimeSeries`, ...) and `origin` to strings, and every view
+    property component (`TimeAxis:view_range`, `EyeControls3D:position`, `PlotLegend:visible`,
+    ...) to its last logged value as plain Python (a time range boundary reads as its number).
+    """
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    views: dict[str, dict[str, Any]] = {}
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store).collect().stream().to_chunks():
+            parts = chunk.entity_path.strip("/").split("/")
+            if parts[0] != "view" or len(parts) > 3 or parts[-1] == "ViewContents":
+                continue
+            row = chunk.to_record_batch().to_pylist()[-1]
+            fields = views.setdefault(parts[1], {})
+            for name, value in row.items():
+                if ":" in name and value is not None and not name.startswith("rerun."):
+                    fields[name] = value[0] if len(value) == 1 else value
+    return {_view_key(view_id, f): _view_fields(f) for view_id, f in views.items()}
+
+
+def _view_key(view_id: str, fields: dict[str, Any]) -> str:
+    return str(fields.get("ViewBlueprint:display_name") or view_id)
+
+
+def _view_fields(fields: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in fields.items() if not k.startswith("ViewBlueprint:")}
+    out["class"] = fields.get("ViewBlueprint:class_identifier")
+    out["origin"] = fields.get("ViewBlueprint:space_origin")
+    return out
+
+
 def decode_image(buffer: Any, image_format: Any) -> np.ndarray:
     """One image row (`Image:buffer`, `Image:format`) as uint8 [H, W, 3], or [H, W] for L."""
     if not isinstance(image_format, dict):  # a batch of one, as rerun stores a logged image
@@ -649,7 +771,9 @@ __all__ = [
     "Replay",
     "decode_image",
     "episode_blueprint",
+    "framed_box",
     "inspect_episodes",
+    "read_blueprint",
     "read_recording",
     "record_episode",
     "recording_path",
@@ -659,4 +783,6 @@ __all__ = [
     "state_images",
     "state_pca",
     "viewer_unavailable",
+    "workspace_box",
+    "workspace_eye",
 ]

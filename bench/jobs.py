@@ -58,8 +58,9 @@ class Job:
     """Directory of this job's ledger record."""
     cpus: int = 1
     """CPU cores the job uses (Ray resource request)."""
-    gpus: int = 0
-    """1 when the job can use a GPU (requested on Ray clusters that have GPUs)."""
+    gpus: float = 0.0
+    """GPUs the job requests from Ray (`--gpus-per-train` for teacher, cache and training jobs,
+    a fraction shares one GPU; 0: none). Not an input: it changes no key."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -275,6 +276,11 @@ class PlanSettings:
     """Torch threads (and CPU request) of each train/teacher job."""
     only: tuple[str, ...] = ()
     """Row names or axis names to restrict the run to (empty: every row)."""
+    device: str = "cpu"
+    """torch device of teacher, cache and training jobs (cpu, cuda or auto, resolved where the
+    job runs); like threads, it is a parameter, not an input, so it changes no key."""
+    gpus_per_train: float = 0.0
+    """GPUs each teacher, cache and training job requests from Ray."""
 
 
 def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
@@ -282,7 +288,7 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
     grid = s.grid
     graph = JobGraph(suite=s.suite, profile=s.profile)
     suite_hash = backend.suite_hash(s.suite)
-    rows = _select_rows(grid, s.only)
+    rows = grid.selected_rows(s.profile, s.only)
     collect = (
         graph.add(_collect_job(s, suite_hash, backend)) if any(r.trained for r in rows) else None
     )
@@ -300,20 +306,6 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
             ev = graph.add(_eval_job(s, row, seed, train, suite_hash, backend))
             graph.evals.append((row, seed, ev.key))
     return graph
-
-
-def _select_rows(grid: Grid, only: tuple[str, ...]) -> list[Row]:
-    rows = grid.rows()
-    if not only:
-        return rows
-    known = {r.name for r in rows} | {r.axis for r in rows}
-    unknown = [name for name in only if name not in known]
-    if unknown:
-        raise UserError(
-            f"--only {','.join(unknown)}: no such row or axis in {grid.path} "
-            f"(rows: {', '.join(r.name for r in rows)})"
-        )
-    return [r for r in rows if r.name in only or r.axis in only]
 
 
 def _collect_job(s: PlanSettings, suite_hash: str, backend: Backend) -> Job:
@@ -339,7 +331,7 @@ def _teacher_jobs(
     data_dir = collect.output
     ledger = str(s.layout.work_ledger.dir)
     common = {"teacher": teacher, "data_dir": data_dir, "profile": s.profile,
-              "threads": s.threads}  # fmt: skip
+              "threads": s.threads, "device": s.device}  # fmt: skip
     if teacher in OFFLINE_TEACHERS:
         inputs = {"data": collect.key, "teacher": teacher, "profile": s.profile,
                   "code": backend.code_version("teacher")}  # fmt: skip
@@ -347,7 +339,7 @@ def _teacher_jobs(
         graph.add(Job(
             key=key, kind="teacher", slot=f"teacher/{teacher}", label=f"teacher {teacher}",
             inputs=inputs, params=common, deps=deps, output=data_dir, ledger_dir=ledger,
-            cpus=s.threads, gpus=1,
+            cpus=s.threads, gpus=s.gpus_per_train,
         ))  # fmt: skip
         deps, trained_by = (key,), key
     inputs = {"data": collect.key, "teacher": teacher, "teacher_job": trained_by,
@@ -355,7 +347,7 @@ def _teacher_jobs(
     return graph.add(Job(
         key=job_key("cache", inputs), kind="cache", slot=f"cache/{teacher}",
         label=f"cache {teacher}", inputs=inputs, params=common, deps=deps, output=data_dir,
-        ledger_dir=ledger, cpus=s.threads, gpus=1,
+        ledger_dir=ledger, cpus=s.threads, gpus=s.gpus_per_train,
     ))  # fmt: skip
 
 
@@ -380,8 +372,9 @@ def _train_job(
         key=key, kind="train", slot=f"train/{row.name}/s{seed}", label=f"train {row.name} s{seed}",
         inputs=inputs, deps=deps, output=str(out), ledger_dir=str(s.layout.work_ledger.dir),
         params={"profile": s.profile, "switches": switches, "data_dir": collect.output,
-                "out_dir": str(out), "config_hash": cfg_hash, "threads": s.threads},
-        cpus=s.threads, gpus=1,
+                "out_dir": str(out), "config_hash": cfg_hash, "threads": s.threads,
+                "device": s.device},
+        cpus=s.threads, gpus=s.gpus_per_train,
     )  # fmt: skip
 
 
@@ -412,7 +405,7 @@ def _eval_job(
                 "categories": categories, "workers": ev.workers, "clean_arm": ev.clean_arm,
                 "train_ledger": train.ledger_dir if train else None,
                 "train_key": train.key if train else None},
-        cpus=ev.workers, gpus=1 if train else 0,
+        cpus=ev.workers,
     )  # fmt: skip
 
 

@@ -69,6 +69,10 @@ class RunArgs:
     """Artefact directory: demonstrations, teachers, checkpoints, job ledgers and logs."""
     only: tuple[str, ...] = ()
     """Restrict the run to these row or axis names (and the jobs they need)."""
+    device: str = "cpu"
+    """torch device of the teacher, cache and training jobs: cpu, cuda or auto."""
+    gpus_per_train: float = 0.0
+    """GPUs each teacher, cache and training job requests from Ray (a fraction shares one)."""
 
 
 @dataclass
@@ -102,6 +106,7 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
         raise UserError(f"--executor {args.executor}: expected one of {', '.join(EXECUTORS)}")
     if args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: expected at least 1")
+    check_devices(args)
     if backend is None:
         from bench.runners import HarnessBackend
 
@@ -110,7 +115,7 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
     settings = PlanSettings(
         grid=grid, profile=args.profile or grid.profile, suite=_suite_path(args, grid),
         layout=Layout(args.work, args.results), threads=threads_per_job(args.jobs),
-        only=tuple(args.only),
+        only=tuple(args.only), device=args.device, gpus_per_train=args.gpus_per_train,
     )  # fmt: skip
     if args.dry_run:
         graph = build_graph(settings, backend)
@@ -139,6 +144,26 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
             summary.manifest = write_manifest(settings, graph, summary)
     print_summary(settings, summary, out)
     return summary
+
+
+def check_devices(args: RunArgs) -> None:
+    """Refuses `--device` / `--gpus-per-train` combinations that could only fail in the jobs."""
+    from bench.devices import DEVICE_CHOICES, resolve_device
+
+    gpus = args.gpus_per_train
+    if args.device not in DEVICE_CHOICES:
+        raise UserError(f"--device {args.device}: expected one of {', '.join(DEVICE_CHOICES)}")
+    if not gpus >= 0 or (gpus > 1 and not float(gpus).is_integer()):
+        raise UserError(
+            f"--gpus-per-train {gpus:g}: expected a fraction in [0, 1] or a whole number of GPUs"
+        )
+    if args.executor == "local" and gpus:
+        raise UserError(
+            f"--gpus-per-train {gpus:g}: a Ray resource request (--executor ray); the local "
+            "executor runs the jobs on this machine, where --device cuda uses its GPU"
+        )
+    if args.executor == "local":
+        resolve_device(args.device)  # the jobs run here: `cuda` without a GPU fails at once
 
 
 def threads_per_job(parallel: int) -> int:
@@ -174,7 +199,8 @@ def _suite_path(args: RunArgs, grid: Grid) -> Path:
 
 def _make_executor(args: RunArgs, backend: Backend, threads: int) -> Any:
     if args.executor == "ray":
-        return RayExecutor(backend, threads, address=args.ray_address, num_cpus=args.ray_cpus)
+        return RayExecutor(backend, threads, address=args.ray_address, num_cpus=args.ray_cpus,
+                           gpus=args.gpus_per_train)  # fmt: skip
     return LocalExecutor(backend, args.jobs, threads)
 
 

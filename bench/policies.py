@@ -1,6 +1,6 @@
 """Policies the rollout engine serves, resolved from a spec: `expert`, `random`, a checkpoint
-directory, or `module.path:factory[?key=value&...]`, any importable object implementing the
-Policy protocol (docs/policies.md).
+directory, `module.path:factory[?key=value&...]`, any importable object implementing the
+Policy protocol, or `ws://HOST:PORT`, a policy server (bench/remote_policy.py; docs/policies.md).
 
 Evaluation workers are separate processes, so a policy travels as its spec string and every
 process builds its own from it; nothing here needs the policy object to be picklable.
@@ -23,6 +23,7 @@ import numpy as np
 
 from bench.errors import UserError
 from bench.policy import Observation, Policy
+from bench.remote_policy import connected, open_remote, parse_remote_spec
 
 if TYPE_CHECKING:
     from bench.suite import Suite
@@ -30,7 +31,7 @@ if TYPE_CHECKING:
 BUILTIN_SPECS = ("expert", "random", "random:images")
 SPEC_FORMS = (
     "'expert', 'random', a checkpoint directory with config.json and model.safetensors, "
-    "or module.path:factory[?key=value&...]"
+    "module.path:factory[?key=value&...] or ws://HOST:PORT (a policy server)"
 )
 # What an imported policy must have (bench/policy.py); `needs_privileged` may be absent.
 REQUIRED_ATTRIBUTES = ("name", "needs_images")
@@ -64,11 +65,12 @@ class RandomPolicy:
         return self._rng.uniform(-1, 1, size=(self.chunk, self.action_dim)).astype(np.float32)
 
 
-def load_policy(spec: str, suite: Suite | None = None) -> Policy:
+def load_policy(spec: str, suite: Suite | None = None, device: str = "cpu") -> Policy:
     """Builds the policy of `spec` (see the module docstring).
 
     `suite` is needed by import specs only: their factory is handed the suite's camera sizes and
-    control mode. Raises UserError naming the spec when it cannot be resolved.
+    control mode. `device` is where a checkpoint runs (cpu, cuda or auto); the other forms
+    ignore it. Raises UserError naming the spec when it cannot be resolved.
     """
     if spec == "expert":
         from bench.experts import ExpertPolicy
@@ -78,6 +80,9 @@ def load_policy(spec: str, suite: Suite | None = None) -> Policy:
         return RandomPolicy()
     if spec == "random:images":
         return RandomPolicy(needs_images=True)
+    remote = parse_remote_spec(spec)
+    if remote is not None:  # connects; a failure is reported by prepare_policy or act
+        return open_remote(remote, suite)
     imported = parse_import_spec(spec)
     if imported is not None:
         if suite is None:
@@ -86,7 +91,7 @@ def load_policy(spec: str, suite: Suite | None = None) -> Policy:
     _check_checkpoint(spec)
     from bench.checkpoint_policy import CheckpointPolicy
 
-    return CheckpointPolicy(Path(spec))
+    return CheckpointPolicy(Path(spec), device=device)
 
 
 def prepare_policy(spec: str, suite: Suite) -> Policy | None:
@@ -100,10 +105,18 @@ def prepare_policy(spec: str, suite: Suite) -> Policy | None:
     """
     if spec in BUILTIN_SPECS:
         return None
+    if parse_remote_spec(spec) is not None:  # the server's metadata enters the run's identity
+        return connected(load_policy(spec, suite))
     if parse_import_spec(spec) is not None:
         return load_policy(spec, suite)
     _check_checkpoint(spec)
     return None
+
+
+def identity_needs_policy(spec: str) -> bool:
+    """Whether `policy_identity` needs the built policy: an import spec (its `weights_hash`) or a
+    policy server (its metadata)."""
+    return parse_remote_spec(spec) is not None or parse_import_spec(spec) is not None
 
 
 def _check_checkpoint(spec: str) -> None:
@@ -118,10 +131,16 @@ def policy_identity(spec: str, policy: object | None = None) -> str:
 
     The name for built-in policies, a hash of the files of a checkpoint, and for an import spec
     `import:` + the spec with its query sorted, followed by `#` + the object's `weights_hash`
-    where it has one. An import spec therefore needs the `policy` it built.
+    where it has one; for a policy server its address without options, followed by `#` + what
+    its metadata says it serves (bench/remote_policy.py). An import spec and a policy server
+    therefore need the `policy` built from them.
     """
     if spec in BUILTIN_SPECS:
         return spec
+    if parse_remote_spec(spec) is not None:
+        if policy is None:
+            raise ValueError(f"policy {spec!r}: the identity of a policy server needs its client")
+        return str(connected(policy).identity)
     imported = parse_import_spec(spec)
     if imported is not None:
         if policy is None:
@@ -138,9 +157,13 @@ def policy_identity(spec: str, policy: object | None = None) -> str:
 
 
 def default_run_name(spec: str) -> str:
-    """A run name for `eval` without `--name`: a checkpoint's directory name, or for an import
-    spec `module.factory` with its options (`example_policy.make_policy-speed=0.5`); the name
+    """A run name for `eval` without `--name`: a checkpoint's directory name, for an import
+    spec `module.factory` with its options (`example_policy.make_policy-speed=0.5`), for a
+    policy server its address (`ws-127.0.0.1_8000`); the name
     becomes part of an output directory, so characters outside [\\w.=-] are replaced."""
+    remote = parse_remote_spec(spec)
+    if remote is not None:  # ws://127.0.0.1:8000 -> ws-127.0.0.1_8000
+        return re.sub(r"[^\w.=-]+", "_", remote.url.replace("://", "-", 1)).strip("_")
     imported = parse_import_spec(spec)
     if imported is None:
         return Path(spec).name

@@ -174,7 +174,8 @@ def _run_teacher(p: dict[str, Any]) -> dict[str, Any]:
     from bench.teachers import train_teacher
 
     path = train_teacher(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
-                         threads=int(p["threads"]), progress=True)  # fmt: skip
+                         device=p.get("device"), threads=int(p["threads"]),
+                         progress=True)  # fmt: skip
     return {"path": str(path)}
 
 
@@ -182,15 +183,18 @@ def _run_cache(p: dict[str, Any]) -> dict[str, Any]:
     from bench.teachers import build_cache
 
     path = build_cache(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
-                       threads=int(p["threads"]), progress=True)  # fmt: skip
+                       device=p.get("device"), threads=int(p["threads"]),
+                       progress=True)  # fmt: skip
     return {"path": str(path)}
 
 
 def _run_train(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.devices import resolve_device
     from bench.train import resolve_config, train
 
-    # Threads do not enter the config hash: the worker's share of the cores is set here.
+    # Threads and the device do not enter the config hash: the worker's share is set here.
     cfg = resolve_config(p["profile"], {**p["switches"], "threads": int(p["threads"])})
+    cfg = dataclasses.replace(cfg, device=resolve_device(p.get("device")))
     if str(cfg.hash()) != p["config_hash"]:  # the profile or training code was edited meanwhile
         raise UserError(
             f"training configuration changed since planning ({p['config_hash']} -> {cfg.hash()}): "
@@ -200,7 +204,8 @@ def _run_train(p: dict[str, Any]) -> dict[str, Any]:
     checkpoint = Path(train(cfg, Path(p["data_dir"]), Path(p["out_dir"]), progress=True))
     if not (checkpoint / DONE_MARKER).is_file():
         raise UserError(f"training returned without a {DONE_MARKER} marker in {checkpoint}")
-    return {"checkpoint": str(checkpoint)}
+    done = json.loads((checkpoint / DONE_MARKER).read_text() or "{}")
+    return {"checkpoint": str(checkpoint), "device": done.get("device", cfg.device)}
 
 
 def _run_eval(p: dict[str, Any]) -> dict[str, Any]:

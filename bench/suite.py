@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from bench.schema import Checker, join, read_yaml
+from bench.tasks import TaskAdapter, get_adapter, import_adapter, register, registered_tasks
 
 CATEGORIES = ("camera", "robot", "language", "light", "background", "noise", "layout")
 IN_DOMAIN = "in_domain"
-KNOWN_TASKS = ("PickCube-v1", "PushCube-v1", "PullCube-v1", "StackCube-v1")
 CONTROL_MODES = ("pd_ee_delta_pos",)
 LANGUAGE_STYLES = ("synonym", "reordered", "verbose", "indirect", "terse")
 NOISE_KINDS = ("gaussian_noise", "gaussian_blur", "motion_blur", "fog", "jpeg")
@@ -93,13 +93,15 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """A suite task: the ManiSkill env id, its plain-words instruction and rewrite bank."""
+    """A suite task: the ManiSkill env id, its plain-words instruction and rewrite bank, and the
+    adapter that names its objects (bench.tasks)."""
 
     env_id: str
     instruction: str
     max_episode_steps: int
     control_mode: str
     language_bank: dict[str, tuple[str, ...]]
+    adapter: TaskAdapter
 
 
 @dataclass(frozen=True)
@@ -373,8 +375,22 @@ def load_suite(path: str | Path) -> Suite:
         ind.get("train_seed_start", 1_000_000), "in_domain.train_seed_start", 0
     )
     suite.categories = _parse_categories(c, top["categories"], suite.tasks)
-    suite.raw_hash = suite_hash(raw)
+    suite.raw_hash = suite_hash(_with_task_defaults(raw, suite.tasks))
     return suite
+
+
+def _with_task_defaults(raw: dict[str, Any], tasks: dict[str, TaskSpec]) -> dict[str, Any]:
+    """The document with every task's instruction, bank and step limit that came from its
+    adapter written in, so that the hash changes when an adapter's defaults do. A suite that
+    spells them out hashes as its own content."""
+    filled = {}
+    for env_id, entry in raw["tasks"].items():
+        spec, entry = tasks[env_id], dict(entry or {})
+        entry.setdefault("instruction", spec.instruction)
+        entry.setdefault("max_episode_steps", spec.max_episode_steps)
+        entry.setdefault("language_bank", {k: list(v) for k, v in spec.language_bank.items()})
+        filled[env_id] = entry
+    return {**raw, "tasks": filled}
 
 
 def suite_hash(raw: Any) -> str:
@@ -395,6 +411,9 @@ def _parse_cameras(c: Checker, raw: Any) -> dict[str, CameraSpec]:
     return out
 
 
+TASK_KEYS = ("adapter", "instruction", "language_bank", "max_episode_steps", "control_mode")
+
+
 def _parse_tasks(c: Checker, raw: Any) -> dict[str, TaskSpec]:
     tasks = c.mapping(raw, "tasks")
     if not tasks:
@@ -402,30 +421,55 @@ def _parse_tasks(c: Checker, raw: Any) -> dict[str, TaskSpec]:
     out = {}
     for env_id, spec in tasks.items():
         path = f"tasks.{env_id}"
-        if env_id not in KNOWN_TASKS:
-            c.fail(path, f"a supported ManiSkill task ({', '.join(KNOWN_TASKS)})", env_id)
-        m = c.mapping(
-            spec,
-            path,
-            required=("instruction", "language_bank"),
-            optional=("max_episode_steps", "control_mode"),
-        )
-        bank = c.mapping(m["language_bank"], f"{path}.language_bank", optional=LANGUAGE_STYLES)
-        parsed_bank = {}
-        for style, items in bank.items():
-            bp = f"{path}.language_bank.{style}"
-            parsed_bank[style] = tuple(c.each(c.sequence(items, bp), bp, c.string))
+        m = c.mapping({} if spec is None else spec, path, optional=TASK_KEYS)
+        adapter = _task_adapter(c, env_id, m.get("adapter"), path)
         out[env_id] = TaskSpec(
             env_id=env_id,
-            instruction=c.string(m["instruction"], f"{path}.instruction"),
+            instruction=c.string(m.get("instruction", adapter.instruction), f"{path}.instruction"),
             max_episode_steps=c.integer(
-                m.get("max_episode_steps", 100), f"{path}.max_episode_steps", 1, 10_000
+                m.get("max_episode_steps", adapter.max_episode_steps),
+                f"{path}.max_episode_steps",
+                1,
+                10_000,
             ),
             control_mode=c.string(
                 m.get("control_mode", "pd_ee_delta_pos"), f"{path}.control_mode", CONTROL_MODES
             ),
-            language_bank=parsed_bank,
+            language_bank=_parse_bank(c, m.get("language_bank", adapter.language_bank), path),
+            adapter=adapter,
         )
+    return out
+
+
+def _task_adapter(c: Checker, env_id: str, spec: Any, path: str) -> TaskAdapter:
+    """The registered adapter of `env_id`, or the one the suite names by import path (which is
+    then registered in this process, so the expert policy finds it)."""
+    if spec is None:
+        try:
+            return get_adapter(env_id)
+        except KeyError:
+            c.fail(
+                path,
+                f"a registered task ({', '.join(registered_tasks())}) or an "
+                "`adapter: module.path:attr` naming a bench.tasks.TaskAdapter for it",
+            )
+    where = f"{path}.adapter"
+    try:
+        adapter = import_adapter(c.string(spec, where))
+    except ValueError as err:
+        c.fail(where, str(err), spec)
+    if adapter.env_id != env_id:
+        c.fail(where, f"an adapter for {env_id}", f"{spec} is for {adapter.env_id}")
+    return register(adapter, replace=True)
+
+
+def _parse_bank(c: Checker, raw: Any, path: str) -> dict[str, tuple[str, ...]]:
+    bank = c.mapping(raw, f"{path}.language_bank", optional=LANGUAGE_STYLES)
+    out = {}
+    for style, items in bank.items():
+        bp = f"{path}.language_bank.{style}"
+        items = list(items) if isinstance(items, tuple) else items  # an adapter's default bank
+        out[style] = tuple(c.each(c.sequence(items, bp), bp, c.string))
     return out
 
 

@@ -34,6 +34,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from bench.augment import random_shift
+from bench.devices import device_label, resolve_device
 from bench.errors import ConfigError, UserError
 from bench.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
@@ -43,7 +44,7 @@ ADAM_BETAS = (0.9, 0.95)
 CHECKPOINT_FORMAT = "arps-bench-checkpoint/1"
 LAYER_NAMES = ("first", "mid", "last")
 # Fields that change how a run is carried out but not what it computes; left out of the hash.
-NON_SEMANTIC = ("threads", "ckpt_every", "log_every", "snapshot_every", "profile")
+NON_SEMANTIC = ("threads", "ckpt_every", "log_every", "snapshot_every", "profile", "device")
 
 
 @dataclass
@@ -80,6 +81,9 @@ class TrainConfig:
     that `eval --policy` accepts: the points of a learning curve); 0 keeps none."""
     profile: str = "quick"
     """Name of the profile this was resolved from (a record only)."""
+    device: str = "cpu"
+    """torch device of the run: cpu, cuda or auto (the `--device` option, not a `--set` key;
+    where a run trains is not part of its hash)."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -356,6 +360,7 @@ def fit(
         "steps_this_run": trained,
         "wall_s": round(wall, 3),
         "samples_per_s": round(trained * cfg.batch_size / wall, 2) if trained else None,
+        "device": device_label(trainer.device),
         "final": log.last,
     }
     _write_json_atomic(out_dir / "DONE", summary)
@@ -374,8 +379,9 @@ class Trainer:
         sample = dataset[0]
         self.model_cfg = fitted_model_config(cfg.model, sample, teacher_dim)
         self.image_size = list(sample["frames"].shape[-3:-1])
-        torch.manual_seed(cfg.seed)
-        self.model = build_policy(self.model_cfg)
+        self.device = resolve_device(cfg.device)
+        torch.manual_seed(cfg.seed)  # the initialisation is drawn on the CPU on every device
+        self.model = build_policy(self.model_cfg).to(self.device)
         self.optimizer = make_optimizer(self.model, cfg)
         self._perms: dict[int, torch.Tensor] = {}
 
@@ -401,6 +407,7 @@ class Trainer:
         batch = collate([self.dataset[i] for i in self.batch_indices(step)])
         pad = round(self.cfg.augment_shift * self.image_size[0])
         batch["frames"] = random_shift(batch["frames"], pad, _generator(self.cfg.seed, "aug", step))
+        batch = to_device(batch, self.device)
         self.model.train()
         terms = self.model.compute_loss(batch, _generator(self.cfg.seed, "noise", step))
         self.optimizer.zero_grad(set_to_none=True)
@@ -493,6 +500,15 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
+def to_device(batch: dict[str, Any], device: str) -> dict[str, Any]:
+    """The batch with its tensors on `device` (lists of strings stay as they are)."""
+    if device == "cpu":
+        return batch
+    return {
+        k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()
+    }
+
+
 def collate(items: Sequence[dict]) -> dict[str, Any]:
     """Stacks WindowDataset items into a batch (strings become lists)."""
     batch: dict[str, Any] = {}
@@ -532,6 +548,7 @@ def probe_throughput(trainer: Trainer, steps: int, warmup: int) -> dict[str, flo
         "profile": trainer.cfg.profile,
         "batch_size": b,
         "threads": trainer.cfg.threads,
+        "device": device_label(trainer.device),
         "steps": steps,
         "steps_per_s": steps / wall,
         "samples_per_s": steps * b / wall,
@@ -573,6 +590,7 @@ def _write_config(
         "model": trainer.model_cfg.to_dict(),
         "normalization": normalization,
         "image_size": trainer.image_size,
+        "device": device_label(trainer.device),
         "data": data_info,
         "torch": torch.__version__,
     }
@@ -650,7 +668,8 @@ def _save_snapshot(trainer: Trainer, out_dir: Path, step: int) -> Path:
 
 def _save_atomic(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str, str]) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    save_file({k: v.detach().contiguous() for k, v in tensors.items()}, str(tmp), metadata)
+    # Always from the CPU: a checkpoint written on a GPU loads anywhere.
+    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp), metadata)
     os.replace(tmp, path)
 
 

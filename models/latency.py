@@ -16,6 +16,12 @@ from models.policy import STAGES, ArpsPolicy, StageTimer
 INSTRUCTION = "pick up the red cube and lift it to the green target"
 
 
+def _sync(device: torch.device) -> None:
+    """Waits for queued CUDA kernels, so that a wall-clock reading covers the work launched."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def pick_device(name: str) -> torch.device:
     """`auto` is CUDA when available, else the CPU."""
     if name == "auto":
@@ -28,14 +34,14 @@ def pick_device(name: str) -> torch.device:
 def compare_latency(
     cfg: PolicyConfig,
     image_size: int = 64,
-    device: str = "auto",
+    device: str = "cpu",
     warmup: int = 3,
     iters: int = 20,
     seed: int = 0,
 ) -> dict[str, Any]:
     """Median seconds per chunk (total and per stage) of ARPS and Fast-WAM-style inference models
     built from `cfg` (random weights: latency does not depend on their values), and the ratio
-    Fast-WAM / ARPS."""
+    Fast-WAM / ARPS. On CUDA every reading synchronises the device first and last."""
     dev = pick_device(device)
     variants = {
         "arps": replace(
@@ -64,8 +70,10 @@ def compare_latency(
         order = list(models) if i % 2 == 0 else list(models)[::-1]  # alternate who goes first
         for name in order:
             timer = StageTimer(dev)
+            _sync(dev)
             start = time.perf_counter()
             models[name].predict_chunk(frames, proprio, [INSTRUCTION], generator=gen, timer=timer)
+            _sync(dev)
             total = time.perf_counter() - start
             if i >= warmup:
                 samples[name].append({**timer.seconds, "total": total})

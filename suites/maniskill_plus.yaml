@@ -32,47 +32,47 @@ tasks:
       - red cube to green target
       - lift red cube
   PushCube-v1:
-    instruction: push the red cube to the goal region
+    instruction: push the blue cube to the red and white target
     max_episode_steps: 60
     control_mode: pd_ee_delta_pos
     language_bank:
       synonym:
-      - shove the red block to the target area
-      - slide the red cube onto the goal zone
+      - shove the blue block to the red and white bullseye
+      - slide the blue cube onto the red and white target
       reordered:
-      - to the goal region, push the red cube
-      - the goal region is where you push the red cube
+      - to the red and white target, push the blue cube
+      - the red and white target is where you push the blue cube
       verbose:
-      - please move the gripper behind the red cube and push it forward along the table until it sits on the goal
-        region
-      - without lifting it, slide the red cube over the table surface into the goal region
+      - please move the gripper behind the blue cube and push it forward along the table until it sits on the red
+        and white target
+      - without lifting it, slide the blue cube over the table surface onto the red and white target
       indirect:
-      - the red cube should end up on the goal region
-      - the goal region looks empty without the red cube on it
+      - the blue cube should end up on the red and white target
+      - the red and white target looks empty without the blue cube on it
       terse:
-      - red cube to goal
-      - push red cube
+      - blue cube to target
+      - push blue cube
   PullCube-v1:
-    instruction: pull the red cube back to the goal region
+    instruction: pull the blue cube back to the red and white target
     max_episode_steps: 60
     control_mode: pd_ee_delta_pos
     language_bank:
       synonym:
-      - drag the red block back to the target area
-      - draw the red cube toward the goal zone
+      - drag the blue block back to the red and white bullseye
+      - draw the blue cube toward the red and white target
       reordered:
-      - back to the goal region, pull the red cube
-      - the goal region is where you pull the red cube back to
+      - back to the red and white target, pull the blue cube
+      - the red and white target is where you pull the blue cube back to
       verbose:
-      - please reach beyond the red cube and pull it back along the table toward the robot until it is on the goal
-        region
-      - place the gripper on the far side of the red cube and drag it back into the goal region
+      - please reach beyond the blue cube and pull it back along the table toward the robot until it is on the red
+        and white target
+      - place the gripper on the far side of the blue cube and drag it back onto the red and white target
       indirect:
-      - the red cube should come back to rest on the goal region
-      - the goal region behind the red cube needs the cube on it
+      - the blue cube should come back to rest on the red and white target
+      - the red and white target behind the blue cube needs the cube on it
       terse:
-      - pull red cube
-      - red cube back to goal
+      - pull blue cube
+      - blue cube back to target
   StackCube-v1:
     instruction: stack the red cube on top of the green cube
     max_episode_steps: 120

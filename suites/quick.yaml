@@ -32,26 +32,26 @@ tasks:
       - red cube to green target
       - lift red cube
   PushCube-v1:
-    instruction: push the red cube to the goal region
+    instruction: push the blue cube to the red and white target
     max_episode_steps: 40
     control_mode: pd_ee_delta_pos
     language_bank:
       synonym:
-      - shove the red block to the target area
-      - slide the red cube onto the goal zone
+      - shove the blue block to the red and white bullseye
+      - slide the blue cube onto the red and white target
       reordered:
-      - to the goal region, push the red cube
-      - the goal region is where you push the red cube
+      - to the red and white target, push the blue cube
+      - the red and white target is where you push the blue cube
       verbose:
-      - please move the gripper behind the red cube and push it forward along the table until it sits on the goal
-        region
-      - without lifting it, slide the red cube over the table surface into the goal region
+      - please move the gripper behind the blue cube and push it forward along the table until it sits on the red
+        and white target
+      - without lifting it, slide the blue cube over the table surface onto the red and white target
       indirect:
-      - the red cube should end up on the goal region
-      - the goal region looks empty without the red cube on it
+      - the blue cube should end up on the red and white target
+      - the red and white target looks empty without the blue cube on it
       terse:
-      - red cube to goal
-      - push red cube
+      - blue cube to target
+      - push blue cube
 in_domain:
   episodes: 4
   seed_start: 0

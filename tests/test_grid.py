@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.errors import ConfigError
+from bench.errors import ConfigError, UserError
 from bench.grid import load_grid
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,13 +47,38 @@ def test_shipped_grid_has_the_report_rows_one_change_each() -> None:
     assert rows["oracle"].axis == "reference" and rows["oracle"].policy == "expert"
     assert rows["conv_bc"].config["architecture"] == "conv_bc" and rows["conv_bc"].trained
     assert rows["blind"].config["blind"] is True and rows["blind"].axis == "reference"
-    assert grid.train_overrides("quick")["steps"] >= 1 and grid.train_overrides("paper") == {}
+    assert grid.train_overrides("paper") == {}
+    quick = [r.name for r in grid.selected_rows("quick")]  # the embedded default's rows
+    assert {"default", "conv_bc", "blind", "oracle", "fast_wam"} <= set(quick)
+    assert len(quick) < len(rows) and [r.name for r in grid.selected_rows("mini")] == REPORT_ROWS
     assert not rows["oracle"].trained and rows["oracle"].config == {}
     for name, row in rows.items():  # each axis variant changes exactly one switch
         if row.axis not in ("default", "baseline", "reference"):
             assert len(row.overrides) == 1, name
     assert grid.seeds_for("quick") == (0,) and grid.seeds_for("paper") == (0, 1, 2)
     assert grid.episodes_per_task("quick") >= 1
+
+
+def test_rows_per_profile_and_only(tmp_path: Path) -> None:
+    body = """
+    axes:
+      state_capacity:
+        - {name: states_16, num_state_tokens: 16}
+        - {name: states_64, num_state_tokens: 64}
+    baselines: [{name: oracle, axis: reference, policy: expert}]
+    rows: {quick: [default, reference]}
+    """
+    grid = load_grid(grid_file(tmp_path, body))
+    names = lambda rows: [r.name for r in rows]  # noqa: E731
+    assert names(grid.selected_rows("quick")) == ["default", "oracle"]  # by row and by axis
+    assert names(grid.selected_rows("mini")) == ["default", "states_16", "states_64", "oracle"]
+    assert names(grid.selected_rows("quick", ("state_capacity",))) == ["states_16", "states_64"]
+    assert len(grid.selected_rows("quick", ("all",))) == 4
+    with pytest.raises(UserError, match="--only nope: no such row or axis"):
+        grid.selected_rows("quick", ("nope",))
+    bad = grid_file(tmp_path, body.replace("[default, reference]", "[default, states_32]"))
+    with pytest.raises(ConfigError, match=r"rows\.quick.*states_32"):
+        load_grid(bad)
 
 
 def test_parsing_imports_neither_torch_nor_the_simulator() -> None:

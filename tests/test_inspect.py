@@ -21,8 +21,12 @@ from bench.errors import UserError
 from bench.evaluate import evaluate
 from bench.experts import ExpertPolicy
 from bench.inspect_rerun import (
+    PREDICTED,
+    WORKSPACE_HEIGHT,
     InspectArgs,
     decode_image,
+    framed_box,
+    read_blueprint,
     read_recording,
     record_episode,
     recording_path,
@@ -33,10 +37,13 @@ from bench.inspect_rerun import (
     state_images,
     state_pca,
     viewer_unavailable,
+    workspace_box,
+    workspace_eye,
 )
 from bench.policies import RandomPolicy
 from bench.store import EpisodeRecord, Store
 from bench.suite import load_suite
+from bench.tasks import DEFAULT_WORKSPACE
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK, LIMIT = "PushCube-v1", 16
@@ -134,7 +141,7 @@ def test_random_failure_recording(results, small_suite, env, tmp_path, capsys) -
         "camera/third_person": LIMIT + 1,
         "camera/wrist": LIMIT + 1,
         "action/executed": LIMIT,
-        "success": LIMIT,
+        "success": LIMIT + 1,
         "gripper/opening": LIMIT + 1,
         "gripper/grasped": LIMIT + 1,
         "world/ee_path": LIMIT + 1,
@@ -145,7 +152,7 @@ def test_random_failure_recording(results, small_suite, env, tmp_path, capsys) -
     }
     assert rec.temporal["camera/wrist"]["step"].tolist() == list(range(LIMIT + 1))
     assert rec.temporal["action/executed"]["step"].tolist() == list(range(LIMIT))
-    assert rec.temporal["success"]["step"].tolist() == list(range(1, LIMIT + 1))
+    assert rec.temporal["success"]["step"].tolist() == list(range(LIMIT + 1))  # as the actions
     assert not _scalars(rec.temporal["success"]).any()  # the failure: success false throughout
     assert rec.blueprints == 1
     assert {"info/instruction", "info/variant", "info/episode"} <= set(rec.static)
@@ -164,6 +171,7 @@ def test_random_failure_recording(results, small_suite, env, tmp_path, capsys) -
     np.testing.assert_allclose(_scalars(rec.temporal[queries[1]]), chunks[1], atol=1e-6)
     path_rows = rec.temporal["world/ee_path"]["LineStrips3D:strips"]
     assert len(np.asarray(path_rows.iloc[-1][0])) == LIMIT + 1  # the whole path at the end
+    _check_legend_and_layout(rec, path, queries, _positions(rec))
 
     # The images are the observations rendered at those states, noise corruption included.
     env.reset(variant)
@@ -224,8 +232,82 @@ def test_mismatch_is_reported_and_exits_1(results, tmp_path, capsys) -> None:
     path = recording_path(out, "oracle", EXPERT_WIN, "perturbed")
     rec = read_recording(path)  # written in full despite the mismatch
     success = _scalars(rec.temporal["success"]).ravel()
-    assert len(success) == 14 and success[-1] == 1.0 and not success[:-1].any()
+    assert len(success) == 15 and success[-1] == 1.0 and not success[:-1].any()  # states 0..14
+    assert read_blueprint(path)["success"]["TimeAxis:view_range"] == {"start": 0, "end": 14}
     assert "replayed: success in 14 steps" in _text(rec, "info/episode")
+
+
+def _positions(rec) -> np.ndarray:
+    """Every 3D position of the recording: the TCP, the object and the goal at every state."""
+    cols = [rec.temporal[f"world/{e}"]["Points3D:positions"] for e in ("ee", "object", "goal")]
+    return np.stack([np.asarray(list(v)[0], np.float64) for col in cols for v in col])
+
+
+def _check_legend_and_layout(rec, path: Path, queries: list[str], positions: np.ndarray) -> None:
+    """One legend entry per executed dimension plus one for all predicted chunks; one time axis
+    from step 0 on every plot; a 3D eye that sees the workspace and the whole episode."""
+    names = rec.static["action/executed"]["SeriesLines:names"][0].tolist()
+    assert names == ["dx", "dy", "dz", "gripper"]
+    for q in queries:
+        assert set(rec.static[q]["SeriesLines:names"][0]) == {PREDICTED}
+    legend = set(names) | {n for q in queries for n in rec.static[q]["SeriesLines:names"][0]}
+    assert len(legend) == 5
+
+    views = read_blueprint(path)
+    plots = {n: v for n, v in views.items() if v["class"] == "TimeSeries"}
+    assert {v["origin"] for v in plots.values()} == {"action", "success", "gripper"}
+    for view in plots.values():
+        assert view["TimeAxis:view_range"] == {"start": 0, "end": LIMIT}
+    assert views["success"]["PlotLegend:visible"] is False
+
+    (eye,) = (v for v in views.values() if v["class"] == "3D")
+    lo, hi = _workspace()
+    workspace = rec.static["world/workspace"]
+    np.testing.assert_allclose(workspace["Boxes3D:centers"][0][0], (lo + hi) / 2, atol=1e-6)
+    np.testing.assert_allclose(workspace["Boxes3D:half_sizes"][0][0], (hi - lo) / 2, atol=1e-6)
+    assert _in_view(eye, _corners(framed_box((lo, hi), list(positions))), half_angle_deg=24.0)
+    assert eye["EyeControls3D:eye_up"] == [0.0, 0.0, 1.0]
+
+
+def _workspace() -> tuple[np.ndarray, np.ndarray]:
+    (x0, x1), (y0, y1) = DEFAULT_WORKSPACE
+    return np.array([x0, y0, 0.0]), np.array([x1, y1, WORKSPACE_HEIGHT])
+
+
+def _corners(box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    lo, hi = box
+    return np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)])
+
+
+def _in_view(eye: dict, points: np.ndarray, half_angle_deg: float) -> bool:
+    """Whether every point lies within a cone of the given half angle about the eye's axis."""
+    position = np.asarray(eye["EyeControls3D:position"])
+    axis = np.asarray(eye["EyeControls3D:look_target"]) - position
+    rays = points - position
+    cos = rays @ axis / (np.linalg.norm(rays, axis=1) * np.linalg.norm(axis))
+    return bool(np.all(cos >= np.cos(np.radians(half_angle_deg))))
+
+
+def test_workspace_framing() -> None:
+    class Env:  # what record_episode reads of the env: the task adapter's workspace
+        adapter = type("Adapter", (), {"workspace": ((-0.3, 0.1), (-0.2, 0.2))})()
+
+    lo, hi = workspace_box(Env())
+    np.testing.assert_allclose(lo, [-0.3, -0.2, 0.0])
+    np.testing.assert_allclose(hi, [0.1, 0.2, WORKSPACE_HEIGHT])
+    np.testing.assert_allclose(workspace_box(object())[0], [*np.array(DEFAULT_WORKSPACE)[:, 0], 0])
+    outside = [np.array([0.5, 0.0, 0.6])]  # a position outside the workspace widens the frame
+    framed = framed_box((lo, hi), outside)
+    np.testing.assert_allclose(framed[1], [0.5, 0.2, 0.6])
+    assert framed_box((lo, hi), [])[0] is lo
+    eye = workspace_eye(framed)
+    fields = {
+        "EyeControls3D:position": eye.position.as_arrow_array().to_pylist()[0],
+        "EyeControls3D:look_target": eye.look_target.as_arrow_array().to_pylist()[0],
+    }
+    np.testing.assert_allclose(fields["EyeControls3D:look_target"], (framed[0] + framed[1]) / 2)
+    assert _in_view(fields, _corners(framed), half_angle_deg=24.0)
+    assert fields["EyeControls3D:position"][2] > framed[1][2]  # from above the table
 
 
 class StatePolicy:
@@ -268,6 +350,9 @@ def test_predictive_state_is_logged(small_suite, env, tmp_path) -> None:
     proj, _ = state_pca(states)
     np.testing.assert_allclose(_scalars(z_pc), proj.mean(axis=1), atol=1e-9)
     assert rec.blueprints == 1
+    views = read_blueprint(path)
+    assert views["Z: PCs of the mean token"]["TimeAxis:view_range"] == {"start": 0, "end": 14}
+    assert {"Z (tokens x channels)", "Z: 3 PCs per token"} <= set(views)
 
 
 def test_malformed_state_ends_the_episode_as_an_error(small_suite, env, tmp_path) -> None:

@@ -35,7 +35,7 @@ def test_quick_grid_end_to_end(tmp_path: Path) -> None:
     assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
     assert "next: perturbation-suite table" in first.stdout
 
-    rows = load_grid(GRID).rows()
+    rows = load_grid(GRID).selected_rows("quick")
     manifest = json.loads((tmp_path / "results" / "grid.json").read_text())
     assert sorted(r["name"] for r in manifest["rows"]) == sorted(r.name for r in rows)
     assert {r["state"] for r in manifest["rows"]} == {"done"}

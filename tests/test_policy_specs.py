@@ -134,9 +134,9 @@ class InlinePool:
 def test_workers_receive_the_spec_and_build_their_own_policy(monkeypatch, quick_suite) -> None:
     built: list[str] = []
 
-    def counting_load(spec: str, suite: Any = None) -> Any:
+    def counting_load(spec: str, suite: Any = None, device: str = "cpu") -> Any:
         built.append(spec)
-        return load_policy(spec, suite)
+        return load_policy(spec, suite, device)
 
     monkeypatch.setattr(evaluate_module, "ProcessPoolExecutor", InlinePool)
     monkeypatch.setattr(evaluate_module, "load_policy", counting_load)
@@ -145,7 +145,7 @@ def test_workers_receive_the_spec_and_build_their_own_policy(monkeypatch, quick_
     outcomes: list[Any] = []
     evaluate_module._execute_pool(quick_suite, SPEC, job, 2, 8, outcomes.append)
     assert built == [SPEC]  # the worker built its policy from the spec string
-    assert all(isinstance(a, str | int) for a in InlinePool.travelled[0])
+    assert all(isinstance(a, str | int | None) for a in InlinePool.travelled[0])  # no object
     assert SPEC in InlinePool.travelled[0]
     assert len(outcomes) == 1 and outcomes[0].error is None
 

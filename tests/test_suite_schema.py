@@ -87,7 +87,7 @@ BAD_INPUTS = [
     (
         lambda r: r["tasks"].update({"OpenDoor-v9": r["tasks"]["PickCube-v1"]}),
         "tasks.OpenDoor-v9",
-        "supported ManiSkill task",
+        "a registered task (PickCube-v1, PushCube-v1",
     ),
     (
         lambda r: r["categories"].update(weather={"levels": [{"rain": 1}]}),

@@ -141,7 +141,8 @@ def level_variants(suite: Suite, task: str, category: str, index: int) -> list[t
 
 def cosine_distance(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a.reshape(-1).astype(np.float64), b.reshape(-1).astype(np.float64)
-    return float(1.0 - a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
+    cos = a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)
+    return max(0.0, float(1.0 - cos))  # equal states can round to a hair below 0
 
 
 def distance_rows(name: str, views: list[View], states: np.ndarray) -> list[dict]:

@@ -143,7 +143,9 @@ def _chunks(model: Any, windows: dict[str, Any], noise: torch.Tensor) -> torch.T
                 windows["proprio"][start:end],
                 windows["instruction"][start:end],
                 noise=noise[start:end],
-            ).float()
+            )
+            .float()
+            .cpu()  # the model may run on a GPU; the figures are computed on the CPU
         )
     return torch.cat(out)
 
@@ -163,7 +165,7 @@ def _context_spread(model: Any, windows: dict[str, Any]) -> np.ndarray | None:
         )
         if part is None:  # a model without visual context (the blind control)
             return None
-        feats.append(part.float())
+        feats.append(part.float().cpu())
     x = torch.cat(feats).flatten(1)
     return (x - x.mean(0)).square().mean(1).sqrt().numpy()
 

@@ -42,7 +42,7 @@ def cmd_experts(args: argparse.Namespace) -> int:
         return 0
     for r in rows:
         print(
-            f"{r['task']:<14} success {r['successes']}/{r['episodes']} "
+            f"{r['task']:<18} success {r['successes']}/{r['episodes']} "
             f"({100 * r['success_rate']:.1f}%)  mean length {r['mean_steps']:.1f} steps "
             f"(longest success {r['max_steps_success']})  "
             f"{r['seconds_per_episode']:.2f} s/episode"

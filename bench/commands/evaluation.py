@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from bench.devices import add_device_option
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -16,8 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--policy",
         required=True,
-        help="expert, random, a checkpoint directory, or module.path:factory[?key=value&...] "
-        "(any object with the Policy protocol; docs/policies.md)",
+        help="expert, random, a checkpoint directory, module.path:factory[?key=value&...] "
+        "(any object with the Policy protocol) or ws://HOST:PORT[?timeout=S] (a policy server, "
+        "e.g. serve-policy's or openpi's; docs/policies.md)",
     )
     p.add_argument(
         "--category",
@@ -32,6 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--axis", default="adhoc", help="table axis stored with the run")
     p.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
+    add_device_option(
+        p,
+        help="torch device of a checkpoint policy, in every worker: cpu (default), cuda, or auto "
+        "(cuda when a GPU is available, else cpu)",
+    )
     p.add_argument(
         "--no-clean-arm", action="store_true", help="skip the clean twin of every perturbed variant"
     )
@@ -55,9 +63,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         workers=args.workers,
         clean_arm=not args.no_clean_arm,
         replan=args.replan,
+        device=args.device,
     )
     df = Store(args.results).episodes_df([run_id])
-    ok = df["success"].fillna(0).astype(int).sum()
+    ok = int(df["success"].eq(1).sum())  # an error's success is NA (every episode may be one)
     errors = df["error"].notna().sum()
     print(
         f"run {run_id} ({name}): {ok}/{len(df)} successes, {errors} errors; "

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from bench.commands.train import parse_sets
+from bench.devices import add_device_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="override a profile field (see `train --help`)",
     )
-    p.add_argument("--device", default="auto", help="cpu, cuda or auto (CUDA when available)")
+    add_device_option(p)
     p.add_argument(
         "--threads",
         type=int,
@@ -45,14 +46,16 @@ LATENCY_BAR = 0.87  # ARPS end to end at most this fraction of the Fast-WAM-styl
 def cmd_latency(args: argparse.Namespace) -> int:
     import torch
 
+    from bench.devices import resolve_device
     from bench.errors import UserError
     from bench.train import resolve_config
     from models.latency import compare_latency
 
     torch.set_num_threads(args.threads)
     cfg = resolve_config(args.profile, parse_sets(args.set))
+    device = resolve_device(args.device)
     try:
-        report = compare_latency(cfg.model, args.image_size, args.device, args.warmup, args.iters)
+        report = compare_latency(cfg.model, args.image_size, device, args.warmup, args.iters)
     except ValueError as err:
         raise UserError(str(err)) from None
     if args.json:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from bench.devices import add_device_option
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -36,7 +38,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--only", default="",
-        help="comma-separated row or axis names to run (default: every row)",
+        help="comma-separated row or axis names to run, or `all` (default: the grid's `rows:` "
+        "entry for the profile, else every row)",
+    )  # fmt: skip
+    add_device_option(p, help="torch device of the teacher, cache and training jobs: cpu "
+                      "(default), cuda, or auto (cuda where the job runs has a GPU)")  # fmt: skip
+    p.add_argument(
+        "--gpus-per-train", type=float, default=0.0, metavar="N",
+        help="GPUs each teacher, cache and training job requests from Ray (--executor ray; a "
+        "fraction such as 0.5 lets jobs share a GPU; default 0)",
     )  # fmt: skip
     p.set_defaults(func=_run)
 
@@ -49,5 +59,6 @@ def _run(args: argparse.Namespace) -> int:
         grid=args.grid, profile=args.profile, suite=args.suite, executor=args.executor,
         jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
         dry_run=args.dry_run, results=args.results, work=args.work, only=only,
+        device=args.device, gpus_per_train=args.gpus_per_train,
     ))  # fmt: skip
     return summary.exit_code

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from bench.devices import add_device_option
+
 TEACHER_HELP = "vjepa2, dinov2, vggt (published), jepa-mini, dino-mini, geom-mini (offline), pixels"
 
 
@@ -20,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", default="quick", help="quick (<= 2 min), mini (<= 15 min), paper")
     p.add_argument("--out", help="output directory (default DIR/teachers/NAME)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
-    p.add_argument("--device", help="torch device (default: cuda when available)")
+    add_device_option(p)
     p.set_defaults(func=cmd_teacher_train)
 
     p = sub.add_parser(
@@ -42,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="weights directory (published teachers: else "
         "ARPS_<NAME>_WEIGHTS or the Hugging Face cache)",
     )
-    p.add_argument("--device", help="torch device (default: cuda when available)")
+    add_device_option(p)
     p.add_argument("--batch-size", type=int, default=32, help="clips per forward pass")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.set_defaults(func=cmd_cache)

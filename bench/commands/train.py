@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
+from bench.devices import add_device_option
 from bench.errors import UserError
+
+if TYPE_CHECKING:
+    from bench.train import TrainConfig
 
 
 def parse_sets(pairs: list[str]) -> dict[str, str]:
@@ -48,6 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="override a profile field or ablation switch (repeatable)",
     )
     p.add_argument("--out", required=True, help="checkpoint directory")
+    add_device_option(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
@@ -64,26 +70,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override")
     p.add_argument("--steps", type=int, default=20, help="timed steps")
     p.add_argument("--warmup", type=int, default=3, help="untimed steps first")
+    add_device_option(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_throughput)
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from bench.train import resolve_config, train
+def _config(args: argparse.Namespace) -> TrainConfig:
+    """The resolved training config of the command's profile, `--set` pairs and `--device`."""
+    from dataclasses import replace
+
+    from bench.devices import resolve_device
+    from bench.train import resolve_config
 
     cfg = resolve_config(args.profile, parse_sets(args.set))
+    return replace(cfg, device=resolve_device(args.device))
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from bench.train import train
+
+    cfg = _config(args)
     out = train(cfg, args.data, args.out, progress=not args.no_progress)
     done = json.loads((out / "DONE").read_text())
     rate = done.get("samples_per_s")
     speed = f", {rate} samples/s" if rate else " (already finished)"
-    print(f"checkpoint {out} (config {cfg.hash()}): {done['steps']} steps{speed}")
+    where = f" on {done['device']}" if rate and "device" in done else ""
+    print(f"checkpoint {out} (config {cfg.hash()}): {done['steps']} steps{speed}{where}")
     return 0
 
 
 def cmd_throughput(args: argparse.Namespace) -> int:
-    from bench.train import measure_throughput, resolve_config
+    from bench.train import measure_throughput
 
-    cfg = resolve_config(args.profile, parse_sets(args.set))
+    cfg = _config(args)
     figures = measure_throughput(cfg, args.data, args.steps, args.warmup)
     if args.json:
         print(json.dumps(figures, indent=2))
@@ -91,6 +110,7 @@ def cmd_throughput(args: argparse.Namespace) -> int:
     print(
         f"train-throughput {cfg.profile}: {figures['samples_per_s']:.1f} samples/s "
         f"({figures['steps_per_s']:.2f} steps/s, batch {figures['batch_size']}, "
-        f"{figures['threads']} thread(s), {figures['parameters']:,} parameters)"
+        f"{figures['threads']} thread(s), {figures['device']}, {figures['parameters']:,} "
+        "parameters)"
     )
     return 0

@@ -6,11 +6,14 @@ its resolved parameters) at load and at episode initialisation:
   and changes field of view; set in the sensor config, so reported camera parameters stay exact.
 - light: ambient level, key-light direction, colour, intensity and shadows.
 - background: generated textures and colours on the table and the floor; no object moves.
-- layout: the manipulated object displaced on the table; distractor primitives placed without
-  overlapping task objects or the goal.
+- layout: the manipulated object displaced on the table (clear of the task's other solid actors);
+  distractor primitives placed without overlapping task objects or the goal.
 - robot: an offset of given norm added to the initial arm joints, within joint limits.
 Scene-level changes (camera, light, background, distractors) take effect on a reconfigure; the
 episode-level ones (displacement, robot offset) on every reset.
+
+Which actors are the object, the goal and the other task actors comes from the env's
+`task_adapter` (bench.tasks), so every category works on any registered task.
 """
 
 from __future__ import annotations
@@ -26,27 +29,28 @@ from mani_skill.utils.structs.pose import Pose
 
 from bench.perturb.textures import make_texture
 from bench.robot import ROBOT_UID, boxed_wristcam_agent
+from bench.tasks import TaskAdapter
 
-# The manipulated object and the goal of each task, by attribute name.
-TASK_OBJECTS = {
-    "PickCube-v1": ("cube", "goal_site"),
-    "PushCube-v1": ("obj", "goal_region"),
-    "PullCube-v1": ("obj", "goal_region"),
-    "StackCube-v1": ("cubeA", "cubeB"),
-}
 ARM_JOINTS = 7
 DISTRACTOR_HALF_SIZE = 0.016
-WORKSPACE = ((-0.22, 0.18), (-0.25, 0.25))  # x and y ranges on the table for distractors
 CLEARANCE = 0.075  # minimum xy distance between a distractor and task objects or each other
+DISPLACE_CLEARANCE = 0.06  # minimum xy distance between the displaced object and solid actors
 
 
-def perturbable(task_cls: type, env_id: str) -> type:
-    """A subclass of a ManiSkill task class that applies `self.perturbation`."""
+def perturbable(task_cls: type) -> type:
+    """A subclass of a ManiSkill task class that applies `self.perturbation`.
+
+    It takes one more keyword argument, `task_adapter` (a bench.tasks.TaskAdapter), which names
+    the task's object, goal and other actors.
+    """
 
     class Perturbable(task_cls):  # type: ignore[misc, valid-type]
         perturbation: dict[str, Any] = {}
-        task_env_id = env_id
         SUPPORTED_ROBOTS = [*getattr(task_cls, "SUPPORTED_ROBOTS", []), "panda_wristcam"]
+
+        def __init__(self, *args: Any, task_adapter: TaskAdapter, **kwargs: Any) -> None:
+            self.task_adapter = task_adapter  # read while the scene loads in super().__init__
+            super().__init__(*args, **kwargs)
 
         @property
         def _default_sensor_configs(self):  # noqa: ANN202 - ManiSkill's own type
@@ -61,8 +65,9 @@ def perturbable(task_cls: type, env_id: str) -> type:
 
         def _load_scene(self, options: dict) -> None:
             super()._load_scene(options)
+            self.task_adapter.check(self)
             # Pixel policies get no privileged goal, so the goal marker must be visible.
-            goal = getattr(self, TASK_OBJECTS[env_id][1])
+            goal = self.task_adapter.goal_actor(self)
             self._hidden_objects = [o for o in self._hidden_objects if o is not goal]
             if self._params("background"):
                 apply_background(self, self._params("background"))
@@ -87,6 +92,8 @@ def perturbable(task_cls: type, env_id: str) -> type:
 
         def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
             super()._initialize_episode(env_idx, options)
+            if self.task_adapter.joint_offsets:
+                apply_joint_offsets(self, dict(self.task_adapter.joint_offsets))
             if self._params("layout"):
                 apply_layout(self, self._params("layout"))
             if self._params("robot"):
@@ -186,7 +193,8 @@ def apply_background(env: Any, p: dict[str, Any]) -> None:
     weight `color_distance` (1 = the seeded colours alone).
     """
     w = float(p["color_distance"])
-    for part, actor in (("table", env.table_scene.table), ("floor", env.table_scene.ground)):
+    table_scene = env.task_adapter.actor(env, env.task_adapter.table_scene)
+    for part, actor in (("table", table_scene.table), ("floor", table_scene.ground)):
         tex = make_texture(
             p[f"{part}_texture"],
             p[f"{part}_color"],
@@ -222,35 +230,89 @@ def build_distractors(scene: Any, p: dict[str, Any]) -> list[Any]:
 
 def apply_layout(env: Any, p: dict[str, Any]) -> None:
     """Displaces the manipulated object and places distractors clear of task objects."""
-    obj_name, goal_name = TASK_OBJECTS[env.task_env_id]
-    obj = getattr(env, obj_name)
+    adapter: TaskAdapter = env.task_adapter
+    obj = adapter.actor(env, adapter.obj)
     pose = obj.pose.raw_pose.clone()
-    angle = np.deg2rad(p["displacement_angle_deg"])
-    shift = p["target_displacement_cm"] / 100.0 * np.array([np.cos(angle), np.sin(angle)])
+    origin = pose[0, :2].numpy().astype(np.float64)
+    solid = [adapter.actor(env, name) for name in adapter.others]
+    if adapter.solid_goal and adapter.goal is not None:
+        solid.append(adapter.goal_actor(env))
+    obstacles = [a.pose.p[0, :2].cpu().numpy() for a in solid]
+    shift = displacement(origin, p, obstacles)
     pose[:, 0:2] += torch.as_tensor(shift, dtype=pose.dtype)
     obj.set_pose(Pose.create(pose))
-    occupied = [pose[0, :2].numpy(), getattr(env, goal_name).pose.p[0, :2].cpu().numpy()]
+    occupied = [footprint(obj, point=True)]
+    goal = adapter.goal_actor(env)
+    if goal is not None:
+        occupied.append(footprint(goal, point=True))
+    occupied += [footprint(adapter.actor(env, name)) for name in adapter.others]
     rng = np.random.default_rng(p["placement_seed"])
     for d in env.distractors:
-        xy = _free_spot(rng, occupied)
-        occupied.append(xy)
+        xy = _free_spot(rng, occupied, adapter.workspace)
+        occupied.append((xy, xy))
         d.set_pose(sapien.Pose(p=[float(xy[0]), float(xy[1]), DISTRACTOR_HALF_SIZE + 1e-3]))
 
 
-def _free_spot(rng: np.random.Generator, occupied: list[np.ndarray]) -> np.ndarray:
+def displacement(origin: np.ndarray, p: dict[str, Any], obstacles: list[np.ndarray]) -> np.ndarray:
+    """The xy shift of the level's distance in the variant's direction; if that lands within
+    DISPLACE_CLEARANCE of a solid task actor, the first of the opposite and the two perpendicular
+    directions that does not (the seeded one when none does)."""
+    dist = p["target_displacement_cm"] / 100.0
+    base = np.deg2rad(p["displacement_angle_deg"])
+    for turn in (0.0, np.pi, np.pi / 2, -np.pi / 2):
+        shift = dist * np.array([np.cos(base + turn), np.sin(base + turn)])
+        if all(np.linalg.norm(origin + shift - o) >= DISPLACE_CLEARANCE for o in obstacles):
+            return shift
+    return dist * np.array([np.cos(base), np.sin(base)])
+
+
+Box = tuple[np.ndarray, np.ndarray]  # xy lower and upper corners
+
+
+def footprint(actor: Any, point: bool = False) -> Box:
+    """The actor's xy extent on the table: its collision mesh's bounds, or its centre as a point
+    (`point`, or an actor without collision shapes such as a goal marker)."""
+    centre = actor.pose.p[0, :2].cpu().numpy().astype(np.float64)
+    mesh = None if point else actor.get_first_collision_mesh(to_world_frame=True)
+    if mesh is None:
+        return centre, centre
+    return mesh.bounds[0, :2].astype(np.float64), mesh.bounds[1, :2].astype(np.float64)
+
+
+def _gap(xy: np.ndarray, box: Box) -> float:
+    """xy distance from a point to a box (0 inside it)."""
+    return float(np.linalg.norm(xy - np.clip(xy, box[0], box[1])))
+
+
+def _free_spot(
+    rng: np.random.Generator, occupied: list[Box], workspace: tuple[tuple[float, float], ...]
+) -> np.ndarray:
     for _ in range(1000):
-        xy = np.array([rng.uniform(*WORKSPACE[0]), rng.uniform(*WORKSPACE[1])])
-        if all(np.linalg.norm(xy - o) >= CLEARANCE for o in occupied):
+        xy = np.array([rng.uniform(*workspace[0]), rng.uniform(*workspace[1])])
+        if all(_gap(xy, box) >= CLEARANCE for box in occupied):
             return xy
     raise RuntimeError("no free spot for a distractor on the table")
 
 
 def apply_robot_offset(env: Any, p: dict[str, Any]) -> None:
     """Adds norm * direction to the initial arm joints (clipped to the joint limits)."""
+    offset = p["joint_offset_norm"] * np.asarray(p["direction"], dtype=np.float64)
+    _offset_arm(env, offset)
+
+
+def apply_joint_offsets(env: Any, offsets: dict[int, float]) -> None:
+    """The task adapter's change of the initial arm joints (joint index -> radians added)."""
+    offset = np.zeros(ARM_JOINTS)
+    for joint, value in offsets.items():
+        offset[joint] = value
+    _offset_arm(env, offset)
+
+
+def _offset_arm(env: Any, offset: np.ndarray) -> None:
+    """Adds `offset` to the current arm joints (clipped to the joint limits) and resets there."""
     robot = env.agent.robot
     qpos = robot.get_qpos().clone()
     limits = robot.get_qlimits()[0].cpu()
-    offset = p["joint_offset_norm"] * torch.as_tensor(p["direction"], dtype=qpos.dtype)
-    arm = qpos[0, :ARM_JOINTS] + offset
+    arm = qpos[0, :ARM_JOINTS] + torch.as_tensor(offset, dtype=qpos.dtype)
     qpos[0, :ARM_JOINTS] = torch.clamp(arm, limits[:ARM_JOINTS, 0], limits[:ARM_JOINTS, 1])
     env.agent.reset(qpos)

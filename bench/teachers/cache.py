@@ -32,6 +32,7 @@ import numpy as np
 
 import bench
 from bench.data import episode_key, split_files
+from bench.devices import device_label, resolve_device
 from bench.errors import UserError
 from bench.teachers.episodes import dataset_hash, episode_signature, list_episodes, read_views
 from bench.teachers.fields import episode_field
@@ -197,7 +198,8 @@ def build_cache(
     Idempotent: returns at once when a fresh cache exists; rebuilds when the dataset, the
     teacher's weights or the code version changed; resumes an interrupted build episode by
     episode. A missing mini teacher is first trained at `profile`. `threads` sets torch's CPU
-    threads (one per process is fastest when several jobs share the cores).
+    threads (one per process is fastest when several jobs share the cores). `device` (cpu by
+    default, cuda or auto) runs the teacher, and the training of a missing mini teacher.
     """
     import torch
 
@@ -205,13 +207,16 @@ def build_cache(
         torch.set_num_threads(threads)
 
     _check_teacher(teacher)
+    device = resolve_device(device)
     data_dir = Path(data_dir)
     files = list_episodes(data_dir)
     if teacher in MINI and weights is None:
         if not (mini_dir(data_dir, teacher) / "model.safetensors").is_file():
             from bench.teachers.train import train_teacher
 
-            train_teacher(teacher, data_dir, profile=profile, threads=threads, progress=progress)
+            train_teacher(
+                teacher, data_dir, profile, device=device, threads=threads, progress=progress
+            )
     root = cache_dir(data_dir, teacher)
     with _locked(root):
         ident = _identity(teacher, data_dir, files, str(weights) if weights else None)
@@ -223,7 +228,8 @@ def build_cache(
         lengths, computed = _compute_episodes(root, files, ident, loader, batch_size, progress)
         _remove_orphans(root, set(lengths))
         manifest = _complete_manifest(root, data_dir, ident, lengths)
-        manifest.update(seconds=round(time.perf_counter() - start, 2), computed=computed)
+        manifest.update(seconds=round(time.perf_counter() - start, 2), computed=computed,
+                        device=device_label(device))  # fmt: skip
         _write_json(root / "manifest.json", manifest)
     if progress:
         print(

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench.devices import device_label, resolve_device
 from bench.errors import UserError
 from bench.teachers.bank import load_bank
 from bench.teachers.episodes import dataset_hash
@@ -101,7 +102,9 @@ def train_teacher(
     progress: bool = True,
 ) -> Path:
     """Trains mini teacher `name` on the dataset's frames; returns the directory holding
-    model.safetensors and config.json (default `DIR/teachers/<name>/`)."""
+    model.safetensors and config.json (default `DIR/teachers/<name>/`). `device` is cpu
+    (default), cuda or auto (`bench.devices.resolve_device`); the weights are saved from the CPU
+    and the device is recorded in config.json's `training.device`."""
     if name not in MINI:
         raise UserError(f"unknown mini teacher {name!r}: expected one of {', '.join(MINI)}")
     if args is None and profile not in PROFILES:
@@ -110,7 +113,7 @@ def train_teacher(
     if threads:
         torch.set_num_threads(threads)
     out = Path(out) if out else mini_dir(data_dir, name)
-    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dev = torch.device(resolve_device(device))
     cfg = mini_config(name, args)
     load_start = time.perf_counter()
     depth_size = cfg.grid * cfg.depth_cells if cfg.objective == "geom" else None
@@ -142,6 +145,7 @@ def train_teacher(
         "frames": bank.num_frames,
         "stopped_by_time_limit": step < args.steps,
         "resumed_from_step": resumed_from,
+        "device": device_label(str(dev)),
     }
     save_mini(out, name, cfg, objective.served, info)
     state_path.unlink(missing_ok=True)

@@ -7,7 +7,7 @@
 # two differ (offline teachers replace the published ones, layer `last` replaces layer 30).
 description: ARPS ablations, one switch at a time from the default.
 
-suite: suites/quick.yaml   # overridden by --suite
+suite: suites/quick_push.yaml   # overridden by --suite
 profile: quick             # overridden by --profile (quick | mini | paper)
 
 # Training seeds; every trained row is trained and evaluated once per seed.
@@ -18,14 +18,20 @@ seeds:
 
 # Scripted-expert demonstrations collected once per profile and shared by every trained row.
 demos:
-  episodes_per_task: {quick: 50, mini: 100, paper: 200}
+  episodes_per_task: {quick: 100, mini: 100, paper: 200}
   workers: 2
 
-# The grid's training budget per profile, in place of the profile's own: at quick, 20 trained
-# rows share the 30 minutes of `make ablation-table` on two cores with collection, teachers and
-# 21 evaluations, so each row trains 500 steps (a single `train --profile quick` runs 1,500).
-train:
-  quick: {steps: 500}
+# The rows a profile runs when `--only` is not given (`--only all` runs every row). The embedded
+# default (`make ablation-table`: quick profile, suites/quick_push.yaml, 30 minutes on two cores)
+# fits three trained ARPS-family rows at the profile's full 1,400 steps beside the references
+# (each more adds about 4 minutes); fewer steps per row left every row at the blind control's
+# level (README, "The embedded default"). mini and paper run the whole grid.
+rows:
+  quick: [default, no_video_loss, fast_wam, conv_bc, blind, oracle]
+
+# The grid's training budget per profile, in place of the profile's own (`steps`, `batch_size`,
+# `lr`, `snapshot_every`), e.g. `train: {quick: {steps: 500}}` for a fast smoke run.
+train: {}
 
 eval:
   workers: 1          # rollout processes per evaluation job

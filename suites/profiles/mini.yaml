@@ -2,6 +2,8 @@
 # PushCube-v1) in about 45 minutes of training on the 2-core machine. One torch thread: at these
 # sizes a second intra-op thread made a step slower there (29.6 vs 38.0 samples/s), so the second
 # core is left to the orchestrator and evaluation. 3000 steps x 32 windows at ~38 samples/s.
+# lr 1e-3: at 5e-4 x 1,200 steps a policy trained on two tasks fell to 30 % on PushCube where
+# the same network trained on PushCube alone reached 86 % (docs/models.md, "Two tasks at mini").
 description: Small ARPS policy (width 64, 4 video layers, l = 2) trained for ~45 minutes on 2 cores.
 model:
   width: 64
@@ -20,7 +22,7 @@ model:
 train:
   steps: 3000
   batch_size: 32
-  lr: 5.0e-4
+  lr: 1.0e-3
   threads: 1
   ckpt_every: 500
   log_every: 50

@@ -1,0 +1,352 @@
+"""Remote policies (`ws://HOST:PORT`, `serve-policy`) in openpi's websocket protocol: the wire
+format, our server and client over loopback, a dead or misbehaving server ending episodes as
+policy errors, and malformed or unreachable specs exiting 2 before anything is written."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+import time
+import urllib.request
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from websockets.sync.server import ServerConnection, serve
+
+from bench.cli import main
+from bench.errors import UserError
+from bench.policies import default_run_name, load_policy, policy_identity, prepare_policy
+from bench.policy import Observation
+from bench.policy_server import PolicyServer
+from bench.remote_policy import pack, parse_remote_spec, unpack
+from bench.rollout import _PolicyError, _query
+from bench.store import DB_NAME, Store
+
+ROOT = Path(__file__).resolve().parents[1]
+IMPORT_SPEC = "example_policy:make_policy?speed=0.5"
+Reply = Callable[[dict[str, Any]], Any]  # observation -> reply map, text (an error) or None
+
+
+@pytest.fixture(autouse=True)
+def from_repo_root(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(ROOT)
+
+
+def observation(instruction: str = "push the red cube") -> Observation:
+    images = {
+        "third_person": np.full((64, 64, 3), 10, np.uint8),
+        "wrist": np.full((64, 64, 3), 200, np.uint8),
+    }
+    return Observation(images, np.arange(15, dtype=np.float32), instruction)
+
+
+@contextmanager
+def policy_server(spec: str, suite: Any = None) -> Iterator[PolicyServer]:
+    """Our server of `spec` on a free loopback port, in a thread."""
+    server = PolicyServer(spec, suite, port=0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield server
+    finally:
+        server.shutdown()
+        thread.join(5)
+
+
+@contextmanager
+def fake_server(reply: Reply, metadata: dict[str, Any], queries: int = 10**6) -> Iterator[int]:
+    """A server written as openpi's is (metadata, then one reply per message; text for an error,
+    then close), answering with `reply`; after `queries` replies it stops listening and drops
+    every connection, as a crashed server. Yields its port."""
+    answered = [0]
+    holder: dict[str, Any] = {}
+
+    def handle(ws: ServerConnection) -> None:
+        ws.send(pack(metadata))
+        for data in ws:
+            if answered[0] >= queries:
+                threading.Thread(target=holder["server"].shutdown).start()
+                return
+            answer = reply(unpack(data))
+            answered[0] += 1
+            if answer is None:  # never answers
+                time.sleep(1)
+                return
+            if isinstance(answer, str):
+                ws.send(answer)
+                ws.close(1011, "Internal server error")
+                return
+            ws.send(pack(answer))
+
+    server = serve(handle, "127.0.0.1", 0, compression=None, max_size=None)
+    holder["server"] = server
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        yield server.socket.getsockname()[1]
+    finally:
+        server.shutdown()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- the wire format -------------------------------------------------------------------------------
+
+
+def test_arrays_travel_as_openpis_msgpack_numpy_encodes_them() -> None:
+    image = np.arange(24, dtype=np.uint8).reshape(2, 4, 3)
+    message = {"observation/image": image, "seed": np.int64(3), "prompt": "go"}
+    # What openpi-client's msgpack_numpy writes: bytes keys, dtype.str, the shape as a list.
+    expected = msgpack.packb(
+        {
+            "observation/image": {
+                b"__ndarray__": True,
+                b"data": image.tobytes(),
+                b"dtype": "|u1",
+                b"shape": [2, 4, 3],
+            },
+            "seed": {b"__npgeneric__": True, b"data": 3, b"dtype": "<i8"},
+            "prompt": "go",
+        }
+    )
+    assert pack(message) == expected
+    back = unpack(expected)
+    assert back["observation/image"].dtype == np.uint8
+    assert np.array_equal(back["observation/image"], image) and back["prompt"] == "go"
+    assert back["seed"] == 3 and isinstance(back["seed"], np.int64)
+    with pytest.raises(TypeError, match="object"):
+        pack({"bad": np.array([None, 1], dtype=object)})
+
+
+# -- specs -----------------------------------------------------------------------------------------
+
+MALFORMED = [
+    ("ws://", "(no host)"),
+    ("ws://127.0.0.1", "(no port)"),
+    ("ws://127.0.0.1:0", "1..65535"),
+    ("ws://127.0.0.1:99999", "1..65535"),
+    ("ws://127.0.0.1:port", "1..65535"),
+    ("ws://127.0.0.1:8000?timeout=0", "timeout must be a positive number"),
+    ("ws://127.0.0.1:8000?retries=3", "unknown option 'retries'"),
+]
+
+
+@pytest.mark.parametrize(("spec", "problem"), MALFORMED, ids=[m[0] for m in MALFORMED])
+def test_malformed_ws_specs_exit_2_naming_the_spec(
+    spec: str, problem: str, tmp_path: Path, capsys
+) -> None:
+    args = ["eval", "suites/quick.yaml", "--policy", spec, "--results", str(tmp_path)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: policy {spec!r}: ") and problem in err, err
+    assert err.count("\n") == 1 and not (tmp_path / DB_NAME).exists()
+
+
+def test_an_unreachable_server_exits_2_before_anything_is_written(tmp_path: Path, capsys) -> None:
+    spec = f"ws://127.0.0.1:{free_port()}?timeout=2"
+    args = ["eval", "suites/quick.yaml", "--policy", spec, "--results", str(tmp_path)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: policy {spec!r}: the policy server cannot be used"), err
+    assert "ConnectionRefusedError" in err and not (tmp_path / DB_NAME).exists()
+
+
+def test_spec_parts_identity_and_run_name() -> None:
+    remote = parse_remote_spec("ws://127.0.0.1:8000/policy?timeout=5")
+    assert remote is not None and remote.url == "ws://127.0.0.1:8000/policy"
+    assert remote.timeout == 5.0 and parse_remote_spec("random") is None
+    assert default_run_name("ws://127.0.0.1:8000?timeout=5") == "ws-127.0.0.1_8000"
+
+
+# -- our server and client -------------------------------------------------------------------------
+
+
+def test_a_served_import_spec_acts_like_the_local_one(quick_suite) -> None:
+    local = load_policy(IMPORT_SPEC, quick_suite)
+    with policy_server(IMPORT_SPEC, quick_suite) as server:
+        spec = f"ws://127.0.0.1:{server.port}"
+        remote = prepare_policy(spec, quick_suite)
+        assert remote is not None and remote.needs_images and not remote.needs_privileged
+        # The identity names the address and the served spec, weights hash included.
+        assert policy_identity(spec, remote) == (f"{spec}#{policy_identity(IMPORT_SPEC, local)}")
+        remote.reset("PushCube-v1", "push the red cube", 0)
+        assert np.array_equal(remote.act(observation()), local.act(observation()))
+        # A second client at once gets a policy object of its own.
+        other = load_policy(spec, quick_suite)
+        other.reset("PushCube-v1", "push", 1)
+        assert other.act(observation()).shape == (8, 4)
+
+
+def test_served_random_resets_with_the_episode_seed() -> None:
+    with policy_server("random") as server:
+        remote = load_policy(f"ws://127.0.0.1:{server.port}")
+        assert remote.metadata["needs_images"] is False and not remote.needs_images
+        remote.reset("PushCube-v1", "push", 5)
+        first = remote.act(observation())
+        remote.reset("PushCube-v1", "push", 5)
+        assert np.array_equal(remote.act(observation()), first)
+
+
+def test_a_client_speaking_openpis_protocol_gets_actions(quick_suite) -> None:
+    """What openpi's WebsocketClientPolicy does: metadata first, a map with no episode fields."""
+    from websockets.sync.client import connect
+
+    with policy_server(IMPORT_SPEC, quick_suite) as server:
+        with connect(f"ws://127.0.0.1:{server.port}", compression=None, max_size=None) as ws:
+            metadata = unpack(ws.recv())
+            assert metadata["control_mode"] == "pd_ee_delta_pos"
+            assert metadata["image_sizes"] == {"third_person": [64, 64], "wrist": [64, 64]}
+            obs = observation()
+            ws.send(pack({
+                "observation/image": obs.images["third_person"],
+                "observation/wrist_image": obs.images["wrist"],
+                "observation/state": obs.proprio,
+                "prompt": obs.instruction,
+            }))  # fmt: skip
+            actions = unpack(ws.recv())["actions"]
+            assert actions.shape == (8, 4) and actions.dtype == np.float32
+            ws.send(pack({"observation/state": obs.proprio}))  # no cameras: the policy needs them
+            error = ws.recv()
+            assert isinstance(error, str) and "observation/image" in error
+
+
+def test_a_server_for_other_cameras_is_refused(quick_suite, full_suite) -> None:
+    with policy_server(IMPORT_SPEC, quick_suite) as server:
+        spec = f"ws://127.0.0.1:{server.port}"
+        with pytest.raises(UserError, match="expects cameras"):
+            prepare_policy(spec, full_suite)
+
+
+def test_serve_policy_refuses_the_expert_and_a_suiteless_import_spec(capsys) -> None:
+    assert main(["serve-policy", "expert", "--port", "0"]) == 2
+    assert "privileged state" in capsys.readouterr().err
+    assert main(["serve-policy", IMPORT_SPEC, "--port", "0"]) == 2
+    assert "give --suite" in capsys.readouterr().err
+
+
+def test_serve_policy_command_serves_until_interrupted(capsys) -> None:
+    """The command in this process's main thread; a client thread queries it, then interrupts
+    it as Ctrl-C would (SIGINT to this process, once the server has answered)."""
+    port, seen = free_port(), {}
+
+    def client() -> None:
+        try:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and seen.get("actions") is None:
+                remote = load_policy(f"ws://127.0.0.1:{port}?timeout=5")
+                if remote.identity is None:
+                    time.sleep(0.2)
+                    continue
+                health = urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5)
+                seen["health"] = health.status
+                remote.reset("PushCube-v1", "push", 0)
+                seen["actions"] = remote.act(observation()).shape
+        finally:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    thread = threading.Thread(target=client, daemon=True)
+    thread.start()
+    assert main(["serve-policy", "random", "--port", str(port)]) == 130
+    thread.join(5)
+    assert seen == {"health": 200, "actions": (8, 4)}
+    assert f"serving random on ws://127.0.0.1:{port}" in capsys.readouterr().out
+
+
+# -- misbehaving servers: policy errors --------------------------------------------------------
+
+
+MISBEHAVING: list[tuple[str, Reply, str]] = [
+    ("nan", lambda obs: {"actions": np.full((8, 4), np.nan)}, "not all finite"),
+    ("wrong_width", lambda obs: {"actions": np.zeros((8, 7))}, "expected actions [chunk, 4]"),
+    ("one_dim", lambda obs: {"actions": np.zeros(4)}, "got shape (4,)"),
+    ("no_actions", lambda obs: {"action": np.zeros((8, 4))}, "expected a reply with 'actions'"),
+    ("error", lambda obs: "Traceback ...\nValueError: bad prompt\n", "ValueError: bad prompt"),
+    ("silent", lambda obs: None, "no reply within 0.3 s"),
+]
+
+
+@pytest.mark.parametrize(("reply", "problem"), [m[1:] for m in MISBEHAVING],
+                         ids=[m[0] for m in MISBEHAVING])  # fmt: skip
+def test_a_misbehaving_server_is_a_policy_error(reply: Reply, problem: str, quick_suite) -> None:
+    with fake_server(reply, {"name": "openpi-style"}) as port:
+        policy = prepare_policy(f"ws://127.0.0.1:{port}?timeout=0.3", quick_suite)
+        policy.reset("PushCube-v1", "push", 0)
+        with pytest.raises(_PolicyError) as raised:  # what run_episode records as "policy: ..."
+            _query(policy, observation())
+        assert problem in str(raised.value), raised.value
+
+
+def test_episodes_carry_the_task_seed_and_reset(quick_suite) -> None:
+    seen: list[dict[str, Any]] = []
+
+    def record(obs: dict[str, Any]) -> dict[str, Any]:
+        seen.append(obs)
+        return {"actions": np.zeros((8, 4))}
+
+    with fake_server(record, {}) as port:
+        policy = prepare_policy(f"ws://127.0.0.1:{port}", quick_suite)
+        assert policy_identity(f"ws://127.0.0.1:{port}", policy) == f"ws://127.0.0.1:{port}"
+        policy.reset("PushCube-v1", "push", 11)
+        policy.act(observation())
+        policy.act(observation())
+    assert [m["reset"] for m in seen] == [True, False]
+    assert seen[0]["task"] == "PushCube-v1" and seen[0]["seed"] == 11
+    assert seen[0]["observation/image"].shape == (64, 64, 3)
+    assert (
+        seen[0]["observation/state"].dtype == np.float32
+        and seen[0]["prompt"] == "push the red cube"
+    )
+
+
+# -- evaluations through the CLI ---------------------------------------------------------------
+
+
+def eval_args(spec: str, results: Path) -> list[str]:
+    return ["eval", "suites/quick.yaml", "--policy", spec, "--category", "in_domain",
+            "--task", "PushCube-v1", "--results", str(results)]  # fmt: skip
+
+
+def test_eval_through_a_policy_server_records_a_run(tmp_path: Path, capsys) -> None:
+    with policy_server("random") as server:
+        spec = f"ws://127.0.0.1:{server.port}"
+        assert main(eval_args(spec, tmp_path)) == 0
+    assert "0 errors" in capsys.readouterr().out
+    store = Store(tmp_path)
+    run = store.runs_df().iloc[0]
+    assert json.loads(run["config_json"])["policy"] == f"{spec}#random"
+    assert run["policy"] == spec and run["status"] == "done"
+    episodes = store.episodes_df([run["run_id"]])
+    assert len(episodes) == 4 and episodes["error"].isna().all()
+
+
+def test_a_server_that_dies_mid_run_ends_episodes_as_policy_errors(tmp_path: Path, capsys) -> None:
+    zeros: Reply = lambda obs: {"actions": np.zeros((8, 4), np.float32)}  # noqa: E731
+    with fake_server(zeros, {"name": "dying", "needs_images": False}, queries=2) as port:
+        assert main(eval_args(f"ws://127.0.0.1:{port}", tmp_path)) == 0
+    assert "4 errors" in capsys.readouterr().out
+    store = Store(tmp_path)
+    episodes = store.episodes_df([store.runs_df().iloc[0]["run_id"]])
+    assert len(episodes) == 4 and episodes["success"].isna().all()
+    errors = list(episodes["error"])
+    assert all(e.startswith("policy: ") for e in errors), errors
+    assert sum("closed the connection" in e for e in errors) == 1, errors
+    assert sum("ConnectionRefusedError" in e for e in errors) >= 2, errors
+
+
+def test_the_documented_lerobot_server_is_the_shipped_one() -> None:
+    """docs/policies.md shows docs/examples/lerobot_act_server.py verbatim (it needs LeRobot's
+    own virtual environment, so it is not run here)."""
+    script = (ROOT / "docs" / "examples" / "lerobot_act_server.py").read_text()
+    assert script.strip() in (ROOT / "docs" / "policies.md").read_text()
+    compile(script, "lerobot_act_server.py", "exec")
