@@ -23,11 +23,11 @@ demos:
 
 # The rows a profile runs when `--only` is not given (`--only all` runs every row). The embedded
 # default (`make ablation-table`: quick profile, suites/quick_push.yaml, 30 minutes on two cores)
-# fits three trained ARPS-family rows at the profile's full 1,400 steps beside the references
-# (each more adds about 4 minutes); fewer steps per row left every row at the blind control's
+# fits five trained ARPS-family rows at the profile's full 1,400 steps beside the references
+# (each more adds about 3 minutes); fewer steps per row left every row at the blind control's
 # level (README, "The embedded default"). mini and paper run the whole grid.
 rows:
-  quick: [default, no_video_loss, fast_wam, conv_bc, blind, oracle]
+  quick: [default, teacher_none, states_16, no_video_loss, fast_wam, conv_bc, blind, oracle]
 
 # The grid's training budget per profile, in place of the profile's own (`steps`, `batch_size`,
 # `lr`, `snapshot_every`), e.g. `train: {quick: {steps: 500}}` for a fast smoke run.
