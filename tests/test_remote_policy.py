@@ -5,9 +5,10 @@ policy errors, and malformed or unreachable specs exiting 2 before anything is w
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -29,6 +30,8 @@ from bench.policy_server import PolicyServer
 from bench.remote_policy import pack, parse_remote_spec, unpack
 from bench.rollout import _PolicyError, _query
 from bench.store import DB_NAME, Store
+
+REPO = Path(__file__).resolve().parents[1]
 
 ROOT = Path(__file__).resolve().parents[1]
 IMPORT_SPEC = "example_policy:make_policy?speed=0.5"
@@ -235,32 +238,31 @@ def test_serve_policy_refuses_the_expert_and_a_suiteless_import_spec(capsys) -> 
     assert "give --suite" in capsys.readouterr().err
 
 
-def test_serve_policy_command_serves_until_interrupted(capsys) -> None:
-    """The command in this process's main thread; a client thread queries it, then interrupts
-    it as Ctrl-C would (SIGINT to this process, once the server has answered)."""
+def test_serve_policy_command_serves_until_interrupted() -> None:
+    """The command in its own process, as a user runs it: it answers health checks and queries,
+    and Ctrl-C (SIGINT) stops it with exit status 130."""
     port, seen = free_port(), {}
-
-    def client() -> None:
-        try:
-            deadline = time.monotonic() + 20
-            while time.monotonic() < deadline and seen.get("actions") is None:
-                remote = load_policy(f"ws://127.0.0.1:{port}?timeout=5")
-                if remote.identity is None:
-                    time.sleep(0.2)
-                    continue
-                health = urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5)
-                seen["health"] = health.status
-                remote.reset("PushCube-v1", "push", 0)
-                seen["actions"] = remote.act(observation()).shape
-        finally:
-            os.kill(os.getpid(), signal.SIGINT)
-
-    thread = threading.Thread(target=client, daemon=True)
-    thread.start()
-    assert main(["serve-policy", "random", "--port", str(port)]) == 130
-    thread.join(5)
+    cmd = [sys.executable, "-m", "bench.cli", "serve-policy", "random", "--port", str(port)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and seen.get("actions") is None:
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5)
+            except OSError:  # not listening yet (the first render-free start-up is a few s)
+                time.sleep(0.3)
+                continue
+            remote = load_policy(f"ws://127.0.0.1:{port}?timeout=5")
+            seen["health"] = urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz").status
+            remote.reset("PushCube-v1", "push", 0)
+            seen["actions"] = remote.act(observation()).shape
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
     assert seen == {"health": 200, "actions": (8, 4)}
-    assert f"serving random on ws://127.0.0.1:{port}" in capsys.readouterr().out
+    assert proc.returncode == 130, out
+    assert f"serving random on ws://127.0.0.1:{port}" in out
 
 
 # -- misbehaving servers: policy errors --------------------------------------------------------
