@@ -356,10 +356,18 @@ sys.exit(summary.exit_code)
 """
 
 
+def _default_sigint() -> None:
+    """Run in the child before exec: SIGINT back to its default action."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_runner(tmp_path: Path) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(REPO)])}
+    # A shell's background job starts with SIGINT ignored, and Python then never turns it into
+    # KeyboardInterrupt: restore the default so the Ctrl-C test means the same everywhere.
     return subprocess.Popen([sys.executable, "-c", RUNNER, str(tmp_path)], env=env, cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=_default_sigint)  # fmt: skip
 
 
 def _wait_for_an_evaluation(proc: subprocess.Popen, log_path: Path) -> None:

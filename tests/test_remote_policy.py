@@ -238,13 +238,20 @@ def test_serve_policy_refuses_the_expert_and_a_suiteless_import_spec(capsys) -> 
     assert "give --suite" in capsys.readouterr().err
 
 
+def _default_sigint() -> None:
+    """Run in the child before exec: SIGINT back to its default action."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_serve_policy_command_serves_until_interrupted() -> None:
     """The command in its own process, as a user runs it: it answers health checks and queries,
     and Ctrl-C (SIGINT) stops it with exit status 130."""
     port, seen = free_port(), {}
     cmd = [sys.executable, "-m", "bench.cli", "serve-policy", "random", "--port", str(port)]
+    # SIGINT restored to its default: a shell's background job starts with it ignored.
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)  # fmt: skip
+                            text=True,
+                            preexec_fn=_default_sigint)  # fmt: skip
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and seen.get("actions") is None:
