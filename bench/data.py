@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 
 from bench.errors import UserError
-from bench.policy import Observation
+from bench.policy import PROPRIO_DIM, Observation
 from bench.suite import IN_DOMAIN, Suite, Variant, load_suite
 from bench.tasks import make_expert
 from bench.timeline import sample_indices
@@ -31,7 +31,7 @@ from bench.timeline import sample_indices
 CHUNK = 32
 VAL_EVERY = 10  # every 10th episode of a task (in seed order) is in the validation split
 VIEWS = ("third_person", "wrist")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: proprio carries the observed goal position (18 channels, was 15)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -344,7 +344,7 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
     lengths = {
         episode_key(p): int(read_episode(p, images=False)["actions"].shape[0]) for p in files
     }
-    allp = np.concatenate(proprio) if proprio else np.zeros((1, 15), np.float32)
+    allp = np.concatenate(proprio) if proprio else np.zeros((1, PROPRIO_DIM), np.float32)
     meta = {
         "format_version": FORMAT_VERSION,
         "suite": str(suite.path),

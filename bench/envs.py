@@ -165,11 +165,13 @@ class SuiteEnv:
         }
 
     def proprio(self) -> np.ndarray:
-        """Arm joints (7), TCP position (3) and quaternion (4), gripper opening (1)."""
+        """Arm joints (7), TCP position (3) and quaternion (4), gripper opening (1), then the
+        goal position (3) where the task observes it (`TaskAdapter.goal_observed`), else zeros."""
         agent = self._env.agent
         qpos = agent.robot.get_qpos()[0].cpu().numpy()
         tcp = agent.tcp_pose.raw_pose[0].cpu().numpy()
-        return np.concatenate([qpos[:7], tcp, [qpos[7] + qpos[8]]]).astype(np.float32)
+        goal = self.adapter.goal_observation(self._env)
+        return np.concatenate([qpos[:7], tcp, [qpos[7] + qpos[8]], goal]).astype(np.float32)
 
     def privileged(self) -> dict[str, Any]:
         """Simulator state for the scripted expert and for analyses (never fed to learners):

@@ -7,6 +7,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+PROPRIO_DIM = 18  # robot state (15) + observed goal position (3); see Observation.proprio
+
 
 @dataclass
 class Observation:
@@ -15,8 +17,9 @@ class Observation:
     Attributes:
         images: camera name -> uint8 image [H, W, 3]; names are "third_person" and "wrist". The
             third-person image carries any perturbation of the variant (camera, light, noise...).
-        proprio: float32 [P] = arm joint positions (7), end-effector position (3) and quaternion
-            (wxyz, 4), gripper opening (1).
+        proprio: float32 [18] = arm joint positions (7), end-effector position (3) and
+            quaternion (wxyz, 4), gripper opening (1), goal position (3) for tasks whose
+            ManiSkill observation gives it (PickCube, PullCube, PlaceSphere), else zeros.
         instruction: the (possibly rewritten) task instruction.
         privileged: simulator state for the scripted expert only (object, goal and TCP poses).
     """

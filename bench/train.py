@@ -465,7 +465,7 @@ def fitted_model_config(model: PolicyConfig, sample: dict, teacher_dim: int) -> 
     if sample["proprio"].shape[-1] != model.proprio_dim:
         raise UserError(
             f"dataset: proprio has {sample['proprio'].shape[-1]} channels, the model expects "
-            f"proprio_dim={model.proprio_dim}"
+            f"proprio_dim={model.proprio_dim} (datasets of format 1 have 15: collect them again)"
         )
     if model.uses_teacher:
         teacher = sample.get("teacher")

@@ -121,8 +121,8 @@ class PolicyConfig:
     """Actions per predicted chunk."""
     action_dim: int = 4
     """A, the action width (pd_ee_delta_pos: dx, dy, dz, gripper)."""
-    proprio_dim: int = 15
-    """P, the proprioception width."""
+    proprio_dim: int = 18
+    """P, the proprio width: robot state (15) and the task's observed goal position (3)."""
     flow_prediction: str = "x0"
     """What both flow-matching networks output: `x0` (the clean action chunk / future latents,
     turned into a velocity by the sampler) or `velocity` (noise - x0, as in pi0 and Wan); see

@@ -34,7 +34,7 @@ class LinearPolicy:
         for view, (height, width) in self.image_sizes.items():
             assert obs.images[view].shape == (height, width, 3), view
         colours = [obs.images[view].mean(axis=(0, 1)) / 255.0 for view in self.image_sizes]
-        features = np.concatenate([*colours, obs.proprio])  # 3 + 3 + 15 values
+        features = np.concatenate([*colours, obs.proprio])  # 3 + 3 + 18 values
         action = self.speed * np.tanh(self.weights @ features)  # dx, dy, dz, gripper
         return np.repeat(action[None], self.chunk, axis=0).astype(np.float32)  # [chunk, 4]
 
@@ -45,5 +45,5 @@ def make_policy(
     """Called once in every evaluation process; the ?key=value options arrive as strings."""
     if control_mode != "pd_ee_delta_pos":
         raise ValueError(f"this policy acts in pd_ee_delta_pos, the suite uses {control_mode}")
-    weights = np.random.default_rng(int(seed)).normal(0.0, 1.0, (4, 21)).astype(np.float32)
+    weights = np.random.default_rng(int(seed)).normal(0.0, 1.0, (4, 24)).astype(np.float32)
     return LinearPolicy(image_sizes, weights, float(speed))

@@ -16,8 +16,8 @@ INSTRUCTIONS = ("push the red cube to the goal region", "pull the red cube back 
 NORMALIZATION = {  # the statistics bench.data.write_meta records, in config.json's layout
     "action_low": [-1.0, -1.0, -1.0, -0.5],
     "action_high": [1.0, 1.0, 1.0, 0.5],
-    "proprio_mean": [0.1 * i for i in range(15)],
-    "proprio_std": [1.0 + 0.05 * i for i in range(15)],
+    "proprio_mean": [0.1 * i for i in range(18)],
+    "proprio_std": [1.0 + 0.05 * i for i in range(18)],
 }
 
 
@@ -30,7 +30,7 @@ class SyntheticWindows:
         self.start = torch.rand(n, 2, generator=gen) * 0.6 + 0.2  # square centre in [0.2, 0.8]
         self.velocity = (torch.rand(n, 2, generator=gen) - 0.5) * 0.04
         self.task = torch.randint(0, 2, (n,), generator=gen)
-        self.proprio = torch.randn(n, 15, generator=gen)
+        self.proprio = torch.randn(n, 18, generator=gen)
         self.teacher_basis = torch.randn(2, 128, max(teacher_dim, 1), generator=gen)
 
     def __len__(self) -> int:
@@ -97,7 +97,7 @@ def write_synthetic_dataset(out: Path, episodes: int = 3, steps: int = 20, size:
         with h5py.File(path, "w") as f:
             f.create_dataset("obs/third_person", data=frames)
             f.create_dataset("obs/wrist", data=frames[:, ::-1].copy())
-            f.create_dataset("proprio", data=rng.normal(size=(steps + 1, 15)).astype(np.float32))
+            f.create_dataset("proprio", data=rng.normal(size=(steps + 1, 18)).astype(np.float32))
             f.create_dataset("ee_pos", data=np.zeros((steps + 1, 3), np.float32))
             f.create_dataset("actions", data=rng.uniform(-1, 1, (steps, 4)).astype(np.float32))
             f.attrs.update({"task": "PushCube-v1", "instruction": INSTRUCTIONS[0], "seed": seed,

@@ -63,7 +63,7 @@ def _episode(rng: np.random.Generator, steps: int, size: int, task_index: int) -
         "obs/wrist": to_u8(np.stack(wrist) + noise[1]),
         "obs/third_person_depth": (np.stack(depth) * 1000).astype(np.uint16),
         "actions": actions,
-        "proprio": proprio[:, :15],
+        "proprio": np.concatenate([proprio[:, :15], np.zeros((steps + 1, 3), np.float32)], 1),
         "ee_pos": pos,
     }
 
@@ -92,14 +92,14 @@ def write_dataset(
                 )
             lengths[f"{task}/ep_{s}"] = steps
     meta = {
-        "format_version": 1,
+        "format_version": 2,
         "episodes": lengths,
         "dataset_hash": hashlib.sha256(json.dumps(lengths, sort_keys=True).encode()).hexdigest()[
             :16
         ],
         "chunk": 32,
-        "proprio_mean": [0.0] * 15,
-        "proprio_std": [1.0] * 15,
+        "proprio_mean": [0.0] * 18,
+        "proprio_std": [1.0] * 18,
         "resolution": {"third_person": [size, size], "wrist": [size, size]},
     }
     (root / "meta.json").write_text(json.dumps(meta))

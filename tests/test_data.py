@@ -52,7 +52,7 @@ def test_episode_round_trip(quick_dataset, quick_suite) -> None:
     assert ep["third_person"].shape == (steps + 1, h, w, 3)
     assert ep["wrist"].shape == (steps + 1, h, w, 3) and ep["wrist"].dtype == np.uint8
     assert ep["third_person_depth"].shape == (steps + 1, h, w)
-    assert ep["proprio"].shape == (steps + 1, 15) and ep["ee_pos"].shape == (steps + 1, 3)
+    assert ep["proprio"].shape == (steps + 1, 18) and ep["ee_pos"].shape == (steps + 1, 3)
     assert np.abs(ep["actions"]).max() <= 1.0
     assert ep["attrs"]["success"] and ep["attrs"]["instruction"]
     assert ep["third_person"].std() > 5  # real pixels, not blank frames
@@ -83,7 +83,7 @@ def test_windows_shapes_masks_and_normalisation(quick_dataset) -> None:
     item = train[0]
     assert item["frames"].shape[:2] == (9, 2) and item["frames"].dtype.is_floating_point is False
     assert item["actions"].shape == (32, 4) and item["action_pad"].shape == (32,)
-    assert item["proprio"].shape == (15,) and isinstance(item["instruction"], str)
+    assert item["proprio"].shape == (18,) and isinstance(item["instruction"], str)
     # The last window of an episode: every future frame clamped, almost all actions padded.
     i_last = max(i for i, (e, _) in enumerate(train.index) if e == 0)
     last = train[i_last]

@@ -91,7 +91,7 @@ def test_checkpoint_policy_runs_on_the_device_and_returns_numpy(tmp_path: Path, 
     policy = load_policy(str(ckpt), device="auto")
     assert policy.device == "cpu" and next(policy.model.parameters()).device.type == "cpu"
     frame = np.zeros((32, 32, 3), np.uint8)
-    obs = Observation({"third_person": frame, "wrist": frame}, np.zeros(15, np.float32), "push")
+    obs = Observation({"third_person": frame, "wrist": frame}, np.zeros(18, np.float32), "push")
     chunk = policy.act(obs)
     assert isinstance(chunk, np.ndarray) and chunk.dtype == np.float32 and chunk.shape == (32, 4)
     with pytest.raises(UserError, match="--device cuda"):

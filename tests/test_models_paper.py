@@ -38,7 +38,7 @@ def test_paper_profile_has_the_reports_sizes_and_runs_on_the_meta_device() -> No
             "frames": torch.zeros(b, 9, 2, size, size, 3, dtype=torch.uint8),
             "actions": torch.zeros(b, 32, 4),
             "action_pad": torch.zeros(b, 32, dtype=torch.bool),
-            "proprio": torch.zeros(b, 15),
+            "proprio": torch.zeros(b, 18),
             "instruction": ["pick up the red cube and lift it to the green target"] * b,
             "teacher": torch.zeros(b, 3, 128, 1024),
         }

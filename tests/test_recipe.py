@@ -83,7 +83,7 @@ def test_blind_control_builds_no_image_encoder_and_ignores_frames() -> None:
     model = build_policy(cfg).eval()
     assert model.encoders is None and not any("encoders" in k for k in model.state_dict())
     frames = torch.randint(0, 255, (2, 2, 32, 32, 3), dtype=torch.uint8)
-    proprio = torch.randn(2, 15)
+    proprio = torch.randn(2, 18)
     text = ["push the cube"] * 2
     a = model.predict_chunk(frames, proprio, text)
     b = model.predict_chunk(torch.zeros_like(frames), proprio, text)

@@ -48,7 +48,7 @@ def observation(instruction: str = "push the red cube") -> Observation:
         "third_person": np.full((64, 64, 3), 10, np.uint8),
         "wrist": np.full((64, 64, 3), 200, np.uint8),
     }
-    return Observation(images, np.arange(15, dtype=np.float32), instruction)
+    return Observation(images, np.arange(18, dtype=np.float32), instruction)
 
 
 @contextmanager

@@ -127,7 +127,7 @@ def test_fit_writes_a_checkpoint_that_the_policy_loads_without_heads(
             "third_person": item["frames"][0, 0].numpy(),
             "wrist": item["frames"][0, 1].numpy(),
         },
-        proprio=np.arange(15, dtype=np.float32),
+        proprio=np.arange(18, dtype=np.float32),
         instruction=item["instruction"],
     )
     policy.reset("PushCube-v1", item["instruction"], seed=3)

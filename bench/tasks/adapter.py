@@ -22,6 +22,7 @@ import numpy as np
 from bench.errors import UserError
 
 Range = tuple[float, float]
+GOAL_OBSERVATION_DIM = 3  # goal position (world frame) appended to the proprio vector
 # x and y ranges on the table (metres, world frame) where distractors may be placed.
 DEFAULT_WORKSPACE: tuple[Range, Range] = ((-0.22, 0.18), (-0.25, 0.25))
 
@@ -45,6 +46,10 @@ class TaskAdapter:
         others: attributes of further task actors (tools, pegs, bins). Their poses enter the
             privileged state as `<name>_pos`, `<name>_quat`, `<name>_grasped`; distractors keep
             clear of their footprints and the displaced object of their centres.
+        goal_observed: whether the policy's observation carries the goal's position (the last
+            three proprio entries; zeros when False). True exactly where ManiSkill's own visual
+            observations give it (`_get_obs_extra` returns `goal_pos` / `bin_pos` in every obs
+            mode): PickCube's goal is a site drawn only for humans, which no camera sees.
         solid_goal: whether the goal actor collides (a second cube, a bin): the displaced object
             then keeps clear of it too.
         joint_offsets: (arm joint index, radians) pairs added to the task's initial arm joints,
@@ -63,6 +68,7 @@ class TaskAdapter:
     language_bank: Mapping[str, tuple[str, ...]] = field(default_factory=dict, hash=False)
     expert: Callable[[], Any] | None = None
     others: tuple[str, ...] = ()
+    goal_observed: bool = False
     solid_goal: bool = False
     joint_offsets: tuple[tuple[int, float], ...] = ()
     max_episode_steps: int = 100
@@ -86,6 +92,12 @@ class TaskAdapter:
 
     def goal_actor(self, env: Any) -> Any | None:
         return None if self.goal is None else self.actor(env, self.goal)
+
+    def goal_observation(self, env: Any) -> np.ndarray:
+        """The goal position the policy observes (float32 [3]); zeros when not `goal_observed`."""
+        if not self.goal_observed:
+            return np.zeros(GOAL_OBSERVATION_DIM, np.float32)
+        return _vec(self.actor(env, self.goal).pose.p).astype(np.float32)
 
     def privileged(self, env: Any) -> dict[str, Any]:
         """Object, goal and other actors' poses (float64) and grasp flags, for the experts."""

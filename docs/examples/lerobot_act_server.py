@@ -48,11 +48,11 @@ def decode(obj: dict) -> Any:
 
 
 def build(size: int, chunk: int, seed: int) -> tuple[ACTPolicy, Any, Any]:
-    """ACT for two size x size cameras and 15 proprio values, 4 actions (pd_ee_delta_pos)."""
+    """ACT for two size x size cameras and 18 proprio values, 4 actions (pd_ee_delta_pos)."""
     torch.manual_seed(seed)
     features = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, size, size))
                 for c in CAMERAS}  # fmt: skip
-    features["observation.state"] = PolicyFeature(FeatureType.STATE, (15,))
+    features["observation.state"] = PolicyFeature(FeatureType.STATE, (18,))
     config = ACTConfig(
         input_features=features,
         output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))},
