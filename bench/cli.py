@@ -9,7 +9,7 @@ import pkgutil
 import sys
 
 from bench import commands
-from bench.errors import UserError
+from bench.core.errors import UserError
 
 
 def build_parser() -> argparse.ArgumentParser:

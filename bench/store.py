@@ -34,7 +34,8 @@ from typing import Any, TypeVar
 import pandas as pd
 
 import bench
-from bench.errors import UserError
+from bench.core.errors import UserError
+from bench.core.paths import REPO
 
 DB_NAME = "store.sqlite"
 SCHEMA_VERSION = 1  # PRAGMA user_version of a store this code writes
@@ -179,7 +180,7 @@ def make_run_id(cfg_hash: str, suite_hash: str) -> str:
 @functools.lru_cache(maxsize=1)
 def code_version() -> str:
     """`git describe --always --dirty --tags` of the checkout, else the package version."""
-    repo = Path(bench.__file__).resolve().parents[1]
+    repo = REPO
     if (repo / ".git").exists():
         try:
             out = subprocess.run(
@@ -461,7 +462,7 @@ class Store:
 
 def _rate_block(episodes: pd.DataFrame) -> dict[str, Any]:
     """Counts, success rate (over episodes without error) and its 95 % Wilson interval."""
-    from bench.stats import wilson_interval
+    from bench.core.stats import wilson_interval
 
     n_episodes = len(episodes)
     n_errors = int(episodes["error"].notna().sum())

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.schema import Checker, join, read_yaml
+from bench.core.schema import Checker, join, read_yaml
 from bench.tasks import TaskAdapter, get_adapter, import_adapter, register, registered_tasks
 
 CATEGORIES = ("camera", "robot", "language", "light", "background", "noise", "layout")

@@ -7,7 +7,7 @@ import hashlib
 
 import numpy as np
 
-from bench.policy import Observation
+from bench.policies.protocol import Observation
 
 Sizes = dict[str, tuple[int, int]]  # camera name -> (height, width)
 

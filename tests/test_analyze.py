@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from bench.analysis.analyze import AnalyzeArgs, analyze
 from bench.analysis.neighbours import (
     draw_samples,
     neighbour_score,
@@ -25,16 +26,15 @@ from bench.analysis.neighbours import (
 )
 from bench.analysis.noise import stratified_variants
 from bench.analysis.states import StateNoisePolicy, encode, state_rms
-from bench.analyze import AnalyzeArgs, analyze
-from bench.checkpoint_policy import CheckpointPolicy
 from bench.cli import main
-from bench.envs import EnvPool
-from bench.policies import policy_identity
-from bench.policy import Observation
-from bench.rollout import run_episode
+from bench.policies.checkpoint import CheckpointPolicy
+from bench.policies.protocol import Observation
+from bench.policies.specs import policy_identity
+from bench.sim.env import EnvPool
+from bench.sim.rollout import run_episode
 from bench.store import EpisodeRecord, Store
 from bench.suite import load_suite
-from bench.train import resolve_config, train
+from bench.training.trainer import resolve_config, train
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK, LIMIT = "PushCube-v1", 16

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from datetime import UTC, datetime, timedelta
 
-from bench.benchmarks_sim import _steady_rate
+from bench.benchmarks.sim import _steady_rate
 
 
 def _stamps(offsets: list[float]) -> list[str]:

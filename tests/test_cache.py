@@ -12,12 +12,12 @@ import pytest
 from synthetic_episodes import write_dataset
 
 import bench.teachers.cache as cache_module
-from bench.data import WindowDataset, episode_files, episode_key, split_files
-from bench.errors import UserError
+from bench.core.errors import UserError
+from bench.data.demos import WindowDataset, episode_files, episode_key, split_files
 from bench.teachers import TeacherCache, build_cache, cache_dir, train_teacher
 from bench.teachers.episodes import read_views
 from bench.teachers.fields import episode_field
-from bench.teachers.train import with_overrides
+from bench.teachers.training import with_overrides
 from models.teachers.pixels import PixelAdapter
 
 TINY = {"steps": 2, "batch_size": 4, "dim": 32, "depth": 1, "time_limit_s": None}

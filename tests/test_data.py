@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from bench.data import (
+from bench.data.demos import (
     WindowDataset,
     collect,
     episode_files,
@@ -21,16 +21,16 @@ from bench.data import (
     read_episode,
     split_files,
 )
-from bench.timeline import sample_indices
+from bench.data.timeline import sample_indices
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("task", ["PickCube-v1", "PushCube-v1", "PullCube-v1", "StackCube-v1"])
 def test_expert_succeeds_in_domain(full_suite, task) -> None:
-    from bench.envs import SuiteEnv
-    from bench.experts import ExpertPolicy
-    from bench.rollout import run_episode
+    from bench.sim.env import SuiteEnv
+    from bench.sim.rollout import run_episode
+    from bench.tasks.experts import ExpertPolicy
 
     env = SuiteEnv(full_suite, task)
     try:

@@ -17,13 +17,13 @@ from test_orchestration_fakes import FakeBackend, write_grid
 from test_train import TINY
 
 from bench.cli import main
-from bench.devices import resolve_device
-from bench.errors import UserError
-from bench.executors import ray_options, task_threads
-from bench.grid import load_grid
-from bench.jobs import Layout, PlanSettings, build_graph
-from bench.orchestrate import RunArgs, check_devices
-from bench.train import resolve_config
+from bench.core.devices import resolve_device
+from bench.core.errors import UserError
+from bench.orchestrate.executors import ray_options, task_threads
+from bench.orchestrate.grid import load_grid
+from bench.orchestrate.jobs import Layout, PlanSettings, build_graph
+from bench.orchestrate.scheduler import RunArgs, check_devices
+from bench.training.trainer import resolve_config
 
 QUICK_SUITE = Path(__file__).resolve().parents[1] / "suites" / "quick.yaml"
 SETS = [f"--set={key}={value}" for key, value in {**TINY, "steps": 2}.items()]
@@ -81,9 +81,9 @@ def test_train_on_cpu_and_auto_records_the_device_outside_the_hash(tmp_path: Pat
 
 
 def test_checkpoint_policy_runs_on_the_device_and_returns_numpy(tmp_path: Path, no_cuda):
-    from bench.evaluate import _WORKER, _init_worker, release_scenes
-    from bench.policies import load_policy
-    from bench.policy import Observation
+    from bench.evaluation.evaluate import _WORKER, _init_worker, release_scenes
+    from bench.policies.protocol import Observation
+    from bench.policies.specs import load_policy
 
     data = write_synthetic_dataset(tmp_path / "data")
     ckpt = tmp_path / "ck"
@@ -104,7 +104,7 @@ def test_checkpoint_policy_runs_on_the_device_and_returns_numpy(tmp_path: Path, 
 
 
 def test_teacher_train_and_cache_take_the_device(tmp_path: Path, monkeypatch, no_cuda) -> None:
-    import bench.teachers.train as teacher_train
+    import bench.teachers.training as teacher_train
 
     data = write_dataset(tmp_path / "data", episodes_per_task=2, steps=36)
     tiny = teacher_train.with_overrides(

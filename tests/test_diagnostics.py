@@ -9,9 +9,16 @@ import pandas as pd
 import pytest
 from synthetic_episodes import write_dataset
 
-from bench.data import episode_files, episode_key
-from bench.diagnostics import CHUNK, TOP_M, diagnose, draw_samples, published, split_episodes
-from bench.errors import UserError
+from bench.analysis.diagnostics import (
+    CHUNK,
+    TOP_M,
+    diagnose,
+    draw_samples,
+    published,
+    split_episodes,
+)
+from bench.core.errors import UserError
+from bench.data.demos import episode_files, episode_key
 from bench.teachers.episodes import read_actions
 
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.evaluate import evaluate, plan_episodes
-from bench.policy import Observation
-from bench.rollout import run_episode
+from bench.evaluation.evaluate import evaluate, plan_episodes
+from bench.policies.protocol import Observation
+from bench.sim.rollout import run_episode
 from bench.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,7 +110,7 @@ def test_simulator_state_only_for_policies_that_read_it(env_pool, quick_suite) -
 
 
 def test_identical_seeds_identical_outcomes(env_pool, quick_suite) -> None:
-    from bench.policies import RandomPolicy
+    from bench.policies.specs import RandomPolicy
 
     for v in quick_suite.all_variants("PushCube-v1")[:6]:
         a = run_episode(env_pool.get("PushCube-v1"), RandomPolicy(), v)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.errors import ConfigError, UserError
-from bench.grid import load_grid
+from bench.core.errors import ConfigError, UserError
+from bench.orchestrate.grid import load_grid
 
 REPO = Path(__file__).resolve().parents[1]
 ARPS_GRID = REPO / "suites" / "ablations" / "arps.yaml"
@@ -83,7 +83,7 @@ def test_rows_per_profile_and_only(tmp_path: Path) -> None:
 
 def test_parsing_imports_neither_torch_nor_the_simulator() -> None:
     code = (
-        "import sys; from bench.grid import load_grid; "
+        "import sys; from bench.orchestrate.grid import load_grid; "
         f"g = load_grid({str(ARPS_GRID)!r}); g.rows(); "
         "bad = [m for m in ('torch', 'mani_skill', 'sapien') if m in sys.modules]; "
         "assert not bad, bad"

@@ -16,11 +16,9 @@ import pytest
 import yaml
 
 from bench.cli import main
-from bench.envs import SuiteEnv
-from bench.errors import UserError
-from bench.evaluate import evaluate
-from bench.experts import ExpertPolicy
-from bench.inspect_rerun import (
+from bench.core.errors import UserError
+from bench.evaluation.evaluate import evaluate
+from bench.inspection.recorder import (
     PREDICTED,
     WORKSPACE_HEIGHT,
     InspectArgs,
@@ -40,10 +38,12 @@ from bench.inspect_rerun import (
     workspace_box,
     workspace_eye,
 )
-from bench.policies import RandomPolicy
+from bench.policies.specs import RandomPolicy
+from bench.sim.env import SuiteEnv
 from bench.store import EpisodeRecord, Store
 from bench.suite import load_suite
 from bench.tasks import DEFAULT_WORKSPACE
+from bench.tasks.experts import ExpertPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK, LIMIT = "PushCube-v1", 16

@@ -8,7 +8,7 @@ import pytest
 import torch
 from synthetic import SyntheticWindows
 
-from bench.train import collate
+from bench.training.trainer import collate
 from models.config import ModelConfigError, PolicyConfig
 from models.policy import STAGES, ArpsPolicy, StageTimer
 from models.text import HashedTextEncoder

@@ -6,7 +6,7 @@ import dataclasses
 
 import torch
 
-from bench.train import resolve_config
+from bench.training.trainer import resolve_config
 from models.policy import ArpsPolicy
 
 

@@ -17,11 +17,11 @@ import pytest
 from test_orchestration_fakes import GRID, FakeBackend, read_log, write_grid
 
 from bench.cli import main as cli_main
-from bench.errors import ConfigError, UserError
-from bench.executors import Bar, _parse_event
-from bench.grid import load_grid
-from bench.jobs import JobGraph, Layout, PlanSettings, build_graph
-from bench.orchestrate import JobView, RunArgs, format_bar, run
+from bench.core.errors import ConfigError, UserError
+from bench.orchestrate.executors import Bar, _parse_event
+from bench.orchestrate.grid import load_grid
+from bench.orchestrate.jobs import JobGraph, Layout, PlanSettings, build_graph
+from bench.orchestrate.scheduler import JobView, RunArgs, format_bar, run
 from bench.store import Store
 
 TESTS = Path(__file__).resolve().parent
@@ -344,7 +344,7 @@ RUNNER = """
 import sys
 from pathlib import Path
 from test_orchestration_fakes import FakeBackend
-from bench.orchestrate import RunArgs, run
+from bench.orchestrate.scheduler import RunArgs, run
 tmp = Path(sys.argv[1])
 backend = FakeBackend(log=str(tmp / "exec.log"), step_s=0.12, train_steps=6, episodes=4)
 try:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.grid import load_grid
+from bench.orchestrate.grid import load_grid
 from bench.store import Store
 
 REPO = Path(__file__).resolve().parents[1]

@@ -19,10 +19,10 @@ from typing import Any
 
 from tqdm import tqdm
 
-from bench.errors import ConfigError
-from bench.grid import SWITCHES
-from bench.jobs import Job, canonical
-from bench.runners import HarnessBackend
+from bench.core.errors import ConfigError
+from bench.orchestrate.grid import SWITCHES
+from bench.orchestrate.jobs import Job, canonical
+from bench.orchestrate.runners import HarnessBackend
 
 GRID = """
 suite: {suite}

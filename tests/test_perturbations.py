@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.perturb.noise import psnr, psnr_band
-from bench.perturb.scene import ARM_JOINTS, camera_eye_target, perturbed_camera
+from bench.sim.perturb.noise import psnr, psnr_band
+from bench.sim.perturb.scene import ARM_JOINTS, camera_eye_target, perturbed_camera
 
 TASK = "PickCube-v1"
 
@@ -99,7 +99,7 @@ def test_noise_psnr_in_band_and_falling_with_severity(env, full_suite) -> None:
 
 @pytest.mark.parametrize("kind", ["gaussian_blur", "motion_blur", "fog", "jpeg"])
 def test_every_corruption_falls_with_severity(env, quick_suite, kind) -> None:
-    from bench.perturb.noise import corrupt
+    from bench.sim.perturb.noise import corrupt
 
     env.reset(quick_suite.in_domain(TASK)[0])
     img = env.render()["third_person"]

@@ -11,11 +11,11 @@ from typing import Any
 
 import pytest
 
-import bench.evaluate as evaluate_module
+import bench.evaluation.evaluate as evaluate_module
 from bench.cli import main
-from bench.errors import UserError
-from bench.evaluate import evaluate, plan_episodes
-from bench.policies import default_run_name, load_policy, parse_import_spec, policy_identity
+from bench.core.errors import UserError
+from bench.evaluation.evaluate import evaluate, plan_episodes
+from bench.policies.specs import default_run_name, load_policy, parse_import_spec, policy_identity
 from bench.store import DB_NAME, Store
 
 ROOT = Path(__file__).resolve().parents[1]

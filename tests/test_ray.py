@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from test_orchestration_fakes import FakeBackend, read_log, write_grid
 
-from bench.orchestrate import RunArgs, run
+from bench.orchestrate.scheduler import RunArgs, run
 from bench.store import Store
 
 pytestmark = pytest.mark.ray

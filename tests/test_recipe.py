@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from bench.augment import random_shift
-from bench.train import resolve_config
+from bench.training.augment import random_shift
+from bench.training.trainer import resolve_config
 from models import flow
 from models.config import ModelConfigError, PolicyConfig
 from models.registry import build_policy

@@ -23,12 +23,12 @@ import pytest
 from websockets.sync.server import ServerConnection, serve
 
 from bench.cli import main
-from bench.errors import UserError
-from bench.policies import default_run_name, load_policy, policy_identity, prepare_policy
-from bench.policy import Observation
-from bench.policy_server import PolicyServer
-from bench.remote_policy import pack, parse_remote_spec, unpack
-from bench.rollout import _PolicyError, _query
+from bench.core.errors import UserError
+from bench.policies.protocol import Observation
+from bench.policies.remote import pack, parse_remote_spec, unpack
+from bench.policies.server import PolicyServer
+from bench.policies.specs import default_run_name, load_policy, policy_identity, prepare_policy
+from bench.sim.rollout import _PolicyError, _query
 from bench.store import DB_NAME, Store
 
 REPO = Path(__file__).resolve().parents[1]

@@ -13,12 +13,12 @@ import pytest
 from PIL import Image
 from scipy.stats import binomtest
 
-from bench import stats
 from bench.cli import main
-from bench.errors import UserError
-from bench.reference import CATEGORIES
-from bench.report import build_table, make_table, write_table
-from bench.report_plots import MAX_WIDTH_PX
+from bench.core import stats
+from bench.core.errors import UserError
+from bench.report.plots import MAX_WIDTH_PX
+from bench.report.reference import CATEGORIES
+from bench.report.table import build_table, make_table, write_table
 from bench.store import EpisodeRecord, Store
 
 SUITE = "suite-a"
@@ -339,7 +339,7 @@ def test_cli_table_and_benchmark(store, tmp_path, capsys):
 
 
 def test_many_runs_are_scanned_in_chunks_with_the_same_result(store, monkeypatch):
-    import bench.report as report
+    import bench.report.table as report
 
     whole = build_table(store)
     monkeypatch.setattr(report, "MASK_BITS", 2)  # the default plus one other run per scan
@@ -476,7 +476,7 @@ def test_blind_pairs_without_a_default_run(tmp_path):
 
 
 def test_two_references_are_scanned_in_chunks_with_the_same_result(blind_store, monkeypatch):
-    import bench.report as report
+    import bench.report.table as report
 
     whole = build_table(blind_store)
     monkeypatch.setattr(report, "MASK_BITS", 3)  # default, blind and one other run per scan

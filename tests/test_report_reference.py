@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bench.errors import ConfigError, UserError
-from bench.reference import (
+from bench.core.errors import ConfigError, UserError
+from bench.report.reference import (
     REFERENCE_PATH,
     ROW_ORDER,
     load_reference,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from sklearn.linear_model import Ridge as SkRidge
 
-from bench.diagnostics import shuffle_pairs
-from bench.ridge import ACTION_GRID, FEATURE_GRID, Ridge, probe
+from bench.analysis.diagnostics import shuffle_pairs
+from bench.analysis.ridge import ACTION_GRID, FEATURE_GRID, Ridge, probe
 
 
 def _data(n: int, p: int, q: int, seed: int = 0, noise: float = 1.0):

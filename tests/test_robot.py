@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.robot import boxed_urdf
+from bench.sim.robot import boxed_urdf
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ from synthetic import write_synthetic_dataset
 
 from bench.analysis.sensitivity import derangement, draw_windows, measure
 from bench.cli import main
-from bench.data import WindowDataset
-from bench.train import resolve_config, train
+from bench.data.demos import WindowDataset
+from bench.training.trainer import resolve_config, train
 
 SMALL = {
     "width": 16, "head_dim": 8, "video_layers": 2, "extract_layer": 1, "num_state_tokens": 8,

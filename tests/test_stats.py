@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from bench import stats
+from bench.core import stats
 
 
 @pytest.mark.parametrize("k,n", [(0, 1), (0, 20), (3, 10), (7, 9), (20, 20), (412, 1000)])

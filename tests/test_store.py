@@ -8,7 +8,7 @@ import sqlite3
 import pandas as pd
 import pytest
 
-from bench.errors import UserError
+from bench.core.errors import UserError
 from bench.store import (
     DB_NAME,
     SCHEMA_VERSION,

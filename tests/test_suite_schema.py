@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bench.errors import ConfigError
+from bench.core.errors import ConfigError
 from bench.suite import CATEGORIES, load_suite
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from bench.cli import main
-from bench.errors import ConfigError, UserError
+from bench.core.errors import ConfigError, UserError
 from bench.store import Store
 from bench.suite import load_suite
 from bench.tasks import get_adapter, make_expert, registered_tasks
@@ -148,7 +148,7 @@ def test_user_task_lists_renders_and_evaluates(tmp_path, capsys, from_repo_root)
 
 
 def test_user_task_layout_moves_its_cube_and_clears_its_tool(tmp_path, from_repo_root) -> None:
-    from bench.envs import SuiteEnv
+    from bench.sim.env import SuiteEnv
 
     suite = load_suite(small_suite(tmp_path, user_task()))
     env = SuiteEnv(suite, USER_TASK)
@@ -205,7 +205,7 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.parametrize("task", NEW_TASKS)
 def test_every_category_applies_to_the_new_task(plus8_small, task) -> None:
-    from bench.envs import SuiteEnv
+    from bench.sim.env import SuiteEnv
 
     env = SuiteEnv(plus8_small, task)
     try:
@@ -231,7 +231,7 @@ def test_every_category_applies_to_the_new_task(plus8_small, task) -> None:
 def check_layout(env, variant) -> None:
     """The object moved by the level's distance from where its clean twin has it; distractors
     clear of every task actor."""
-    from bench.perturb.scene import CLEARANCE, _gap, footprint
+    from bench.sim.perturb.scene import CLEARANCE, _gap, footprint
 
     env.reset(variant.clean_twin())
     clean_state = env.privileged()
@@ -251,10 +251,10 @@ def check_layout(env, variant) -> None:
 
 @pytest.mark.parametrize("task", NEW_TASKS)
 def test_new_task_expert_succeeds_in_domain(plus8_small, task) -> None:
-    from bench.envs import SuiteEnv
-    from bench.experts import ExpertPolicy
-    from bench.rollout import run_episode
+    from bench.sim.env import SuiteEnv
+    from bench.sim.rollout import run_episode
     from bench.suite import IN_DOMAIN, Variant
+    from bench.tasks.experts import ExpertPolicy
 
     env = SuiteEnv(plus8_small, task)
     try:
@@ -267,8 +267,8 @@ def test_new_task_expert_succeeds_in_domain(plus8_small, task) -> None:
 
 
 def test_lift_peg_hand_is_turned_so_fingers_close_across_the_peg(plus8_small) -> None:
-    from bench.envs import SuiteEnv
-    from bench.experts import axis_of
+    from bench.sim.env import SuiteEnv
+    from bench.tasks.experts import axis_of
 
     env = SuiteEnv(plus8_small, "LiftPegUpright-v1")
     try:

@@ -11,11 +11,11 @@ import pytest
 import torch
 from synthetic_episodes import write_dataset
 
-from bench.errors import UserError
+from bench.core.errors import UserError
+from bench.data.timeline import teacher_clip_indices
 from bench.teachers import load_teacher, train_teacher
 from bench.teachers.fields import clip_table, episode_field, view_grids
-from bench.teachers.train import with_overrides
-from bench.timeline import teacher_clip_indices
+from bench.teachers.training import with_overrides
 from models.teachers import GRID, TeacherAdapter, two_view_layout
 from models.teachers.pixels import PixelAdapter
 
@@ -229,7 +229,7 @@ def test_missing_mini_teacher_says_how_to_train_it(dataset: Path) -> None:
 
 
 def test_interrupted_training_resumes(dataset: Path, tmp_path: Path, monkeypatch) -> None:
-    import bench.teachers.train as train_module
+    import bench.teachers.training as train_module
 
     args = with_overrides("quick", **{**TINY, "steps": 4}, checkpoint_every_s=0.0)
     real_save = train_module.save_mini
@@ -251,7 +251,7 @@ def test_interrupted_training_resumes(dataset: Path, tmp_path: Path, monkeypatch
 
 def test_schedule_anneals_by_the_time_cap_when_it_comes_first():
     """A run the time cap stops early still ends at a low learning rate and EMA momentum 1."""
-    from bench.teachers.train import _schedules
+    from bench.teachers.training import _schedules
 
     args = with_overrides("quick", steps=1000, time_limit_s=100.0)
     lr_mid, _ = _schedules(500, args, elapsed_s=10.0)

@@ -12,12 +12,12 @@ import torch
 from safetensors.torch import load_file
 from synthetic import NORMALIZATION, SyntheticWindows, write_synthetic_dataset
 
-from bench.checkpoint_policy import CheckpointPolicy
 from bench.cli import main
-from bench.errors import ConfigError, UserError
-from bench.policy import Observation
-from bench.profiles import load_profile
-from bench.train import fit, lr_at, resolve_config, train
+from bench.core.errors import ConfigError, UserError
+from bench.policies.checkpoint import CheckpointPolicy
+from bench.policies.protocol import Observation
+from bench.training.profiles import load_profile
+from bench.training.trainer import fit, lr_at, resolve_config, train
 
 TINY = {
     "width": 16,
@@ -244,8 +244,8 @@ def test_cli_refuses_a_bad_switch_with_exit_2_and_lists_keys_in_help(capsys) -> 
 
 
 def test_train_reads_a_dataset_directory_end_to_end(tmp_path: Path) -> None:
-    from bench.data import WindowDataset
-    from bench.train import measure_throughput
+    from bench.data.demos import WindowDataset
+    from bench.training.trainer import measure_throughput
 
     data = write_synthetic_dataset(tmp_path / "data")
     cfg = tiny_cfg(steps=3)

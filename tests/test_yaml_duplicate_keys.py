@@ -1,7 +1,8 @@
 """Duplicate YAML keys in suites, grids and profiles are refused, naming the file, key and lines.
 
 Plain YAML keeps the last of two equal keys, so a suite with two `PickCube-v1:` entries used to
-lose one task silently. Every config goes through `bench.schema.read_yaml`, which now refuses it.
+lose one task silently. Every config goes through
+`bench.core.schema.read_yaml`, which now refuses it.
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.errors import ConfigError, DuplicateKeyError, UserError
-from bench.grid import load_grid
-from bench.profiles import load_profile
-from bench.schema import read_yaml
+from bench.core.errors import ConfigError, DuplicateKeyError, UserError
+from bench.core.schema import read_yaml
+from bench.orchestrate.grid import load_grid
 from bench.suite import load_suite
+from bench.training.profiles import load_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "suites" / "quick.yaml"

@@ -6,5 +6,5 @@
 - `noise`: Gaussian noise added to Z_t at inference, closed-loop success per dose;
 - `output`: the Markdown / CSV table and PNG plots.
 
-`bench.analyze.analyze` runs them for several checkpoints side by side.
+`bench.analysis.analyze.analyze` runs them for several checkpoints side by side.
 """

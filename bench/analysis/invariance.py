@@ -5,8 +5,8 @@ each, the scripted expert acts for `warmup_steps` steps (the same simulator stat
 checkpoint, and states like those of the demonstrations), then the simulator state is saved
 (`get_state_dict`) and rendered
 - clean;
-- under each image corruption: every kind of `bench.perturb.noise.corrupt` at the severity of each
-  noise level of the suite (severity 3 when the suite has no noise category), applied to the
+- under each image corruption: every kind of `bench.sim.perturb.noise.corrupt` at the severity
+  of each noise level of the suite (severity 3 when the suite has no noise category), applied to the
   clean third-person image as an evaluation does;
 - under each light and background level of the suite: `env.reset(variant)` rebuilds the scene
   with the perturbation, then `set_state_dict(saved)` puts the robot and objects back;
@@ -34,10 +34,10 @@ import pandas as pd
 
 from bench.analysis.output import row
 from bench.analysis.states import encode
-from bench.checkpoint_policy import CheckpointPolicy
-from bench.envs import EnvPool, SuiteEnv
-from bench.errors import UserError
-from bench.perturb.noise import corrupt
+from bench.core.errors import UserError
+from bench.policies.checkpoint import CheckpointPolicy
+from bench.sim.env import EnvPool, SuiteEnv
+from bench.sim.perturb.noise import corrupt
 from bench.suite import NOISE_KINDS, Suite, Variant, stable_seed
 
 SCENE_CATEGORIES = ("light", "background")  # re-rendered by rebuilding the scene
@@ -86,7 +86,7 @@ def severities(suite: Suite) -> list[int]:
 
 def warm_up(env: SuiteEnv, scene: Variant, steps: int) -> None:
     """Resets to the scene and lets the scripted expert act for `steps` steps (or to success)."""
-    from bench.experts import ExpertPolicy
+    from bench.tasks.experts import ExpertPolicy
 
     env.reset(scene)
     expert = ExpertPolicy()
@@ -247,7 +247,7 @@ def stored_episodes(
 ) -> tuple[pd.DataFrame | None, str]:
     """Error-free episodes of this checkpoint on this suite (latest row per variant and arm),
     matched by the run's policy path or by the checkpoint's identity hash."""
-    from bench.policies import policy_identity
+    from bench.policies.specs import policy_identity
     from bench.store import DB_NAME, Store
 
     if results is None or not (Path(results) / DB_NAME).is_file():

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.data import episode_key, load_meta, read_episode, split_files
-from bench.errors import UserError
+from bench.core.errors import UserError
+from bench.data.demos import episode_key, load_meta, read_episode, split_files
 
 HORIZON = 32  # steps of the action chunk whose end-effector path is compared
 SAMPLES = 256

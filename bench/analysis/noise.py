@@ -1,9 +1,10 @@
 """State-noise intervention: Gaussian noise of `dose` x the state RMS added to Z_t at inference.
 
-Closed loop (`bench.rollout.run_episode`) on a stratified variant set: `per_category` variants of
-the in-domain split and of each perturbation category of the suite, evenly spaced over tasks and
-levels (`stratified_variants`); the same set, with the suite's fixed seeds, at every dose. The state
-RMS is measured over the neighbour samples of the dataset (`bench.analysis.states.state_rms`).
+Closed loop (`bench.sim.rollout.run_episode`) on a stratified variant set: `per_category`
+variants of the in-domain split and of each perturbation category of the suite, evenly spaced
+over tasks and levels (`stratified_variants`); the same set, with the suite's fixed seeds, at every
+dose. The state RMS is measured over the neighbour samples of the dataset
+(`bench.analysis.states.state_rms`).
 Noise is seeded per episode (`StateNoisePolicy`), so dose 0 is exactly the unperturbed policy.
 
 Reported per policy: success per dose (all variants, and per category) and the drop in points
@@ -20,9 +21,9 @@ import pandas as pd
 
 from bench.analysis.output import row
 from bench.analysis.states import StateNoisePolicy
-from bench.checkpoint_policy import CheckpointPolicy
-from bench.envs import EnvPool
-from bench.rollout import run_episode
+from bench.policies.checkpoint import CheckpointPolicy
+from bench.sim.env import EnvPool
+from bench.sim.rollout import run_episode
 from bench.suite import IN_DOMAIN, Suite, Variant
 
 DOSES = (0.0, 0.25, 0.5, 1.0)

@@ -18,7 +18,7 @@ matplotlib.use("Agg")  # headless: plots are files
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from bench.report_plots import save_figure  # noqa: E402
+from bench.report.plots import save_figure  # noqa: E402
 
 COLUMNS = ("analysis", "policy", "category", "condition", "metric", "value", "n", "note")
 TITLES = {

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from bench.checkpoint_policy import VIEWS, CheckpointPolicy
-from bench.errors import UserError
-from bench.policy import Observation
+from bench.core.errors import UserError
+from bench.policies.checkpoint import VIEWS, CheckpointPolicy
+from bench.policies.protocol import Observation
 
 Perturb = Callable[[torch.Tensor], torch.Tensor]
 BATCH = 32  # samples per forward pass when encoding many observations

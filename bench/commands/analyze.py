@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from bench.analyze import AnalyzeArgs, analyze
+    from bench.analysis.analyze import AnalyzeArgs, analyze
 
     df = analyze(
         AnalyzeArgs(

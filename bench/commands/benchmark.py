@@ -32,7 +32,7 @@ TABLE_BAR_S = 5.0  # the ablation table over 1,000,000 episodes builds in at mos
 
 
 def _table_arguments(parser: argparse.ArgumentParser) -> None:
-    from bench.report_benchmark import TableBenchmarkArgs
+    from bench.benchmarks.report import TableBenchmarkArgs
 
     defaults = TableBenchmarkArgs()
     parser.add_argument("--rows", type=int, default=defaults.rows, help="synthetic episode rows")
@@ -44,7 +44,7 @@ def _table_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _table_run(args: argparse.Namespace) -> list[str]:
-    from bench.report_benchmark import TableBenchmarkArgs, benchmark_table
+    from bench.benchmarks.report import TableBenchmarkArgs, benchmark_table
 
     figures = benchmark_table(TableBenchmarkArgs(args.rows, args.runs, args.seed, args.write))
     rows, build = int(figures["rows"]), figures["build_s"]
@@ -60,7 +60,7 @@ def _table_run(args: argparse.Namespace) -> list[str]:
     return lines
 
 
-# -- simulator and rollouts (bench/benchmarks_sim.py) --------------------------------------------
+# -- simulator and rollouts (bench/benchmarks/sim.py) --------------------------------------------
 
 RENDER_BAR = 3.0  # render on demand: >= 3x the episodes/hour of rendering every step
 HARNESS_BAR = 0.10  # the evaluation harness: <= 10 % slower than a bare loop
@@ -73,7 +73,7 @@ def _suite_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _env_run(args: argparse.Namespace) -> list[str]:
-    from bench.benchmarks_sim import env_timings
+    from bench.benchmarks.sim import env_timings
 
     return [
         f"env {r['task']}: make {r['make_s']:.2f} s, reset {r['reset_ms']:.1f} ms, "
@@ -83,7 +83,7 @@ def _env_run(args: argparse.Namespace) -> list[str]:
 
 
 def _render_run(args: argparse.Namespace) -> list[str]:
-    from bench.benchmarks_sim import render_on_demand
+    from bench.benchmarks.sim import render_on_demand
 
     r = render_on_demand(args.suite, args.task)
     a, b = r["on_demand"], r["every_step"]
@@ -98,7 +98,7 @@ def _render_run(args: argparse.Namespace) -> list[str]:
 
 
 def _harness_run(args: argparse.Namespace) -> list[str]:
-    from bench.benchmarks_sim import harness_overhead
+    from bench.benchmarks.sim import harness_overhead
 
     r = harness_overhead(args.suite)
     verdict = "within" if r["overhead"] <= HARNESS_BAR else "OVER"
@@ -126,7 +126,7 @@ def _workers_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _workers_run(args: argparse.Namespace) -> list[str]:
-    from bench.benchmarks_sim import worker_scaling
+    from bench.benchmarks.sim import worker_scaling
 
     r = worker_scaling(args.suite, args.task, tuple(args.category) if args.category else None)
     verdict = "meets" if r["steady_speedup"] >= WORKERS_BAR else "BELOW"
@@ -151,7 +151,7 @@ def _collect_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _collect_run(args: argparse.Namespace) -> list[str]:
-    from bench.benchmarks_sim import collection_rates
+    from bench.benchmarks.sim import collection_rates
 
     return [
         f"collect {r['task']}: 1 worker {r['demos_per_min_1']:.1f} demos/min, 2 workers "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from bench.devices import add_device_option
+from bench.core.devices import add_device_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,8 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from bench.evaluate import evaluate
-    from bench.policies import default_run_name
+    from bench.evaluation.evaluate import evaluate
+    from bench.policies.specs import default_run_name
     from bench.store import Store
 
     name = args.name or default_run_name(args.policy)

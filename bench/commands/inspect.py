@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from bench.inspect_rerun import InspectArgs, inspect_episodes
+    from bench.inspection.recorder import InspectArgs, inspect_episodes
 
     report = inspect_episodes(
         InspectArgs(

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from bench.commands.train import parse_sets
-from bench.devices import add_device_option
+from bench.core.devices import add_device_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,9 +46,9 @@ LATENCY_BAR = 0.87  # ARPS end to end at most this fraction of the Fast-WAM-styl
 def cmd_latency(args: argparse.Namespace) -> int:
     import torch
 
-    from bench.devices import resolve_device
-    from bench.errors import UserError
-    from bench.train import resolve_config
+    from bench.core.devices import resolve_device
+    from bench.core.errors import UserError
+    from bench.training.trainer import resolve_config
     from models.latency import compare_latency
 
     torch.set_num_threads(args.threads)

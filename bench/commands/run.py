@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.devices import add_device_option
+from bench.core.devices import add_device_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bench.orchestrate import RunArgs, run
+    from bench.orchestrate.scheduler import RunArgs, run
 
     only = tuple(name.strip() for name in args.only.split(",") if name.strip())
     summary = run(RunArgs(

@@ -34,9 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
     from bench.analysis.sensitivity import draw_windows, measure
-    from bench.checkpoint_policy import CheckpointPolicy
-    from bench.data import WindowDataset
-    from bench.errors import UserError
+    from bench.core.errors import UserError
+    from bench.data.demos import WindowDataset
+    from bench.policies.checkpoint import CheckpointPolicy
 
     if args.windows < 2 or args.steps < 1:
         raise UserError("--windows must be >= 2 and --steps >= 1")

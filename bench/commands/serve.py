@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_serve(args: argparse.Namespace) -> int:
     import logging
 
-    from bench.policy_server import PolicyServer
+    from bench.policies.server import PolicyServer
     from bench.suite import load_suite
 
     suite = load_suite(args.suite) if args.suite else None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from bench.errors import UserError
+from bench.core.errors import UserError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -82,7 +82,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from bench.visualize import render_side_by_side
+    from bench.sim.preview import render_side_by_side
 
     suite, v = _variant(args.suite, args.variant_id)
     path = render_side_by_side(suite, v, args.out, scale=args.scale)

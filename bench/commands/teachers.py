@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from bench.devices import add_device_option
+from bench.core.devices import add_device_option
 
 TEACHER_HELP = "vjepa2, dinov2, vggt (published), jepa-mini, dino-mini, geom-mini (offline), pixels"
 
@@ -97,7 +97,7 @@ def cmd_cache(args: argparse.Namespace) -> int:
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    from bench.diagnostics import diagnose
+    from bench.analysis.diagnostics import diagnose
 
     teachers = [t.strip() for t in args.teachers.split(",") if t.strip()]
     table = diagnose(teachers, args.data, args.out, samples=args.samples, profile=args.profile)

@@ -6,11 +6,11 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
-from bench.devices import add_device_option
-from bench.errors import UserError
+from bench.core.devices import add_device_option
+from bench.core.errors import UserError
 
 if TYPE_CHECKING:
-    from bench.train import TrainConfig
+    from bench.training.trainer import TrainConfig
 
 
 def parse_sets(pairs: list[str]) -> dict[str, str]:
@@ -25,7 +25,7 @@ def parse_sets(pairs: list[str]) -> dict[str, str]:
 
 
 def _keys_help() -> str:
-    from bench.train import settable_keys
+    from bench.training.trainer import settable_keys
 
     lines = [f"  {key:<24} {doc}" for key, doc in settable_keys().items()]
     return "keys for --set (model fields, then training fields):\n" + "\n".join(lines)
@@ -79,15 +79,15 @@ def _config(args: argparse.Namespace) -> TrainConfig:
     """The resolved training config of the command's profile, `--set` pairs and `--device`."""
     from dataclasses import replace
 
-    from bench.devices import resolve_device
-    from bench.train import resolve_config
+    from bench.core.devices import resolve_device
+    from bench.training.trainer import resolve_config
 
     cfg = resolve_config(args.profile, parse_sets(args.set))
     return replace(cfg, device=resolve_device(args.device))
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from bench.train import train
+    from bench.training.trainer import train
 
     cfg = _config(args)
     out = train(cfg, args.data, args.out, progress=not args.no_progress)
@@ -100,7 +100,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_throughput(args: argparse.Namespace) -> int:
-    from bench.train import measure_throughput
+    from bench.training.trainer import measure_throughput
 
     cfg = _config(args)
     figures = measure_throughput(cfg, args.data, args.steps, args.warmup)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.errors import UserError
+from bench.core.errors import UserError
 
 Range = tuple[float, float]
 GOAL_OBSERVATION_DIM = 3  # goal position (world frame) appended to the proprio vector

@@ -1,14 +1,14 @@
 """The built-in tasks: ManiSkill 3 tabletop tasks that need no asset download.
 
 Each instruction names what the third-person camera shows (colours checked against renders of
-every task). Each expert drives `pd_ee_delta_pos` from privileged state (bench/experts.py).
+every task). Each expert drives `pd_ee_delta_pos` from privileged state (bench/tasks/experts.py).
 """
 
 from __future__ import annotations
 
 import math
 
-from bench import experts
+from bench.tasks import experts
 from bench.tasks.adapter import TaskAdapter, register
 
 

@@ -6,7 +6,7 @@ dataset, trains the offline teachers and caches their fields for training and di
 
 from bench.teachers.cache import TeacherCache, build_cache, cache_dir
 from bench.teachers.registry import MINI, PRETRAINED, TEACHERS, load_teacher
-from bench.teachers.train import PROFILES, TrainArgs, train_teacher
+from bench.teachers.training import PROFILES, TrainArgs, train_teacher
 
 __all__ = [
     "MINI",

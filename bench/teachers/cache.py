@@ -31,13 +31,13 @@ from typing import Any
 import numpy as np
 
 import bench
-from bench.data import episode_key, split_files
-from bench.devices import device_label, resolve_device
-from bench.errors import UserError
+from bench.core.devices import device_label, resolve_device
+from bench.core.errors import UserError
+from bench.data.demos import episode_key, split_files
+from bench.data.timeline import HORIZON_SAMPLES, sample_indices
 from bench.teachers.episodes import dataset_hash, episode_signature, list_episodes, read_views
 from bench.teachers.fields import episode_field
 from bench.teachers.registry import MINI, check_name, fingerprint, load_teacher, mini_dir
-from bench.timeline import HORIZON_SAMPLES, sample_indices
 
 FIELD_FORMAT = 1  # bump when the field construction changes: every cache is then rebuilt
 STD_FLOOR = 1e-6  # channels flatter than this are left unscaled (std taken as 1)
@@ -212,7 +212,7 @@ def build_cache(
     files = list_episodes(data_dir)
     if teacher in MINI and weights is None:
         if not (mini_dir(data_dir, teacher) / "model.safetensors").is_file():
-            from bench.teachers.train import train_teacher
+            from bench.teachers.training import train_teacher
 
             train_teacher(
                 teacher, data_dir, profile, device=device, threads=threads, progress=progress

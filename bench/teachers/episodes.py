@@ -1,6 +1,6 @@
 """What the teachers read from a dataset: checked camera frames, depth, and the dataset's identity.
 
-Episode listing, keys and the train/val split come from `bench.data`; this module adds the
+Episode listing, keys and the train/val split come from `bench.data.demos`; this module adds the
 shape checks (a bad file is named with its field and what was expected) and the fingerprints
 the cache uses to notice that the data changed.
 """
@@ -14,8 +14,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from bench.data import episode_files, episode_key, load_meta
-from bench.errors import UserError
+from bench.core.errors import UserError
+from bench.data.demos import episode_files, episode_key, load_meta
 
 
 def list_episodes(data_dir: str | Path) -> list[Path]:

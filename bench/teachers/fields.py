@@ -1,8 +1,8 @@
 """The report's teacher field of an episode: one 128 x D field per raw frame as endpoint u.
 
 For endpoint u the teacher sees the causal clip (u-12, u-8, u-4, u) clamped at 0
-(`bench.timeline.teacher_clip_indices`), one camera at a time; the two 8 x 8 grids are laid side
-by side (`models.teachers.two_view_layout`).
+(`bench.data.timeline.teacher_clip_indices`), one camera at a time; the two 8 x 8 grids are
+laid side by side (`models.teachers.two_view_layout`).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from bench.timeline import teacher_clip_indices
+from bench.data.timeline import teacher_clip_indices
 from models.teachers import TeacherAdapter, two_view_layout
 
 

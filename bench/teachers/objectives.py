@@ -14,8 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bench.data.timeline import teacher_clip_indices
 from bench.teachers.bank import FrameBank
-from bench.timeline import teacher_clip_indices
 from models.teachers.base import IMAGENET_MEAN, IMAGENET_STD
 from models.teachers.mini import DepthHead, DinoHead, JepaPredictor, MiniConfig, MiniEncoder
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bench.errors import UserError
+from bench.core.errors import UserError
 from models.teachers import MissingWeightsError, TeacherAdapter, weights_fingerprint
 
 PRETRAINED = ("vjepa2", "dinov2", "vggt")

@@ -1,0 +1,243 @@
+"""Evaluation of a policy over a suite, episode by episode into the results store.
+
+Every policy sees exactly the episodes the suite fixes (variant seeds). For each perturbed variant
+the clean twin (same task and seed, no perturbation) can run as a matched control arm. Workers are
+persistent processes that load the policy and build the scenes once. Each finished episode is
+written to the store at once, so an interrupted evaluation resumes with the episodes not yet
+recorded; none is lost and none is duplicated.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from bench.core.devices import resolve_device
+from bench.core.errors import UserError
+from bench.policies.protocol import Policy
+from bench.policies.specs import load_policy, policy_identity, prepare_policy
+from bench.sim.env import SCENE_CATEGORIES
+from bench.sim.rollout import EpisodeOutcome, run_episode
+from bench.store import EpisodeRecord, Store, write_eval_info
+from bench.suite import CATEGORIES, IN_DOMAIN, Suite, Variant, load_suite
+
+Job = tuple[Variant, str]  # (the variant as stored, arm)
+
+
+def plan_episodes(
+    suite: Suite,
+    categories: Iterable[str] | None = None,
+    tasks: Iterable[str] | None = None,
+    clean_arm: bool = True,
+) -> list[Job]:
+    """The episodes of an evaluation in a stable order that rebuilds scenes rarely: per task, the
+    in-domain episodes and the clean twins (all on the unperturbed scene), then the perturbed
+    variants: first those that keep the clean scene, then the others grouped by category."""
+    cats = list(categories) if categories else [IN_DOMAIN, *suite.categories]
+    for c in cats:
+        if c != IN_DOMAIN and c not in CATEGORIES:
+            raise UserError(f"unknown category {c!r} (known: {IN_DOMAIN}, {', '.join(CATEGORIES)})")
+        if c != IN_DOMAIN and c not in suite.categories:
+            raise UserError(f"category {c!r} is not in suite {suite.path}")
+    task_list = list(tasks) if tasks else list(suite.tasks)
+    for t in task_list:
+        if t not in suite.tasks:
+            raise UserError(f"task {t!r} is not in suite {suite.path}")
+    jobs: list[Job] = []
+    for task in task_list:
+        perturbed = [v for c in cats if c != IN_DOMAIN for v in suite.variants(task, c)]
+        # Categories that keep the clean scene (robot, language, noise) first, then one scene each.
+        perturbed.sort(key=lambda v: v.category in SCENE_CATEGORIES)
+        if IN_DOMAIN in cats:
+            jobs += [(v, "perturbed") for v in suite.in_domain(task)]
+        if clean_arm:
+            jobs += [(v, "clean") for v in perturbed]
+        jobs += [(v, "perturbed") for v in perturbed]
+    return jobs
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(
+    suite_path: str,
+    policy_spec: str,
+    threads: int = 1,
+    render_threads: int | None = None,
+    policy: Policy | None = None,
+    device: str = "cpu",
+) -> None:
+    """Sets up one evaluation process: its scenes and its own policy, built from the spec (a
+    checkpoint on `device`).
+
+    Worker processes are spawned, so what reaches them is the spec string (in `initargs`), never
+    a policy object: each builds its own, and a policy need not be picklable. `policy` is the one
+    the parent already built, reused when the parent evaluates in-process.
+    """
+    if render_threads is not None:  # before the first scene creates the renderer
+        os.environ.setdefault("LP_NUM_THREADS", str(render_threads))
+    import torch
+
+    from bench.sim.env import EnvPool
+
+    torch.set_num_threads(threads)
+    suite = load_suite(suite_path)
+    # The scenes of the same suite file are kept for the next evaluation in this process (a warm
+    # orchestrator worker): building them and compiling the shaders costs ~15 s on a CPU.
+    key = (str(Path(suite_path).resolve()), suite.raw_hash)
+    if _WORKER.get("pool_key") != key:
+        if "pool" in _WORKER:
+            _WORKER["pool"].close()
+        _WORKER.update(pool=EnvPool(suite), pool_key=key)
+    if policy is None:
+        policy = load_policy(policy_spec, suite, device)
+    _WORKER.update(suite=suite, policy=policy)
+
+
+def release_scenes() -> None:
+    """Closes the scenes this process keeps between evaluations."""
+    if "pool" in _WORKER:
+        _WORKER["pool"].close()
+    _WORKER.clear()
+
+
+def _run_job(variant_id: str, arm: str, replan: int) -> EpisodeOutcome:
+    suite: Suite = _WORKER["suite"]
+    variant = suite.variant(variant_id)
+    played = variant.clean_twin() if arm == "clean" else variant
+    env = _WORKER["pool"].get(variant.task)
+    out = run_episode(env, _WORKER["policy"], played, replan=replan, arm=arm)
+    # The control arm is stored under its perturbed variant's id, category and level.
+    out.variant_id, out.category, out.level = variant.id, variant.category, variant.level
+    return out
+
+
+def evaluate(
+    suite_path: str | Path,
+    policy_spec: str,
+    results_dir: str | Path,
+    name: str,
+    config: dict[str, Any] | None = None,
+    categories: list[str] | None = None,
+    tasks: list[str] | None = None,
+    workers: int = 1,
+    clean_arm: bool = True,
+    progress: bool = True,
+    replan: int = 8,
+    device: str = "cpu",
+) -> str:
+    """Evaluates `policy_spec` on a suite; returns run_id.
+
+    The spec is `expert`, `random`, a checkpoint directory or `module.path:factory[?k=v&...]`
+    (bench/policies/specs.py); it is checked before anything is written or drawn, so a bad spec
+    fails with its message alone. `config` is stored with the run (the table groups rows by
+    `config["axis"]`); the policy's identity (for an import spec: the spec and the object's
+    `weights_hash`), the replan interval and the episode selection are added to it so that a
+    different policy or protocol is a different run. `device` (cpu, cuda or auto) is where a
+    checkpoint policy runs in every worker; it is not part of the run's identity.
+    """
+    device = resolve_device(device)
+    suite = load_suite(suite_path)
+    jobs = plan_episodes(suite, categories, tasks, clean_arm)
+    built = prepare_policy(policy_spec, suite)
+    store = Store(results_dir)
+    run_config = {
+        **(config or {}),
+        "policy": policy_identity(policy_spec, built),
+        "replan": replan,
+        "categories": sorted(categories) if categories else None,
+        "tasks": sorted(tasks) if tasks else None,
+        "clean_arm": clean_arm,
+    }
+    run_id = store.ensure_run(name, run_config, policy_spec, suite.path, suite.raw_hash)
+    done = store.recorded_keys(run_id)
+    todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
+    store.set_status(run_id, "running")
+    try:
+        _execute(
+            store, run_id, suite, policy_spec, built, todo, workers, replan, progress, len(jobs),
+            device,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        store.set_status(run_id, "interrupted")
+        raise
+    store.set_status(run_id, "done")
+    out = Path(results_dir) / "eval" / f"{name}-{run_id}"
+    out.mkdir(parents=True, exist_ok=True)
+    write_eval_info(store, run_id, out / "eval_info.json")
+    return run_id
+
+
+def _execute(
+    store: Store,
+    run_id: str,
+    suite: Suite,
+    policy_spec: str,
+    built: Policy | None,
+    todo: list[Job],
+    workers: int,
+    replan: int,
+    progress: bool,
+    total: int,
+    device: str = "cpu",
+) -> None:
+    from tqdm import tqdm
+
+    serial = workers <= 1 or len(todo) <= 1
+    if serial:  # the policy and the scenes load before the bar, which a failure never shows
+        _init_worker(str(suite.path), policy_spec, policy=built, device=device)
+    bar = tqdm(total=total, initial=total - len(todo), desc="eval", unit="ep", disable=not progress)
+    tally = {"ok": 0, "n": 0, "err": 0, "t0": time.perf_counter()}
+
+    def record(out: EpisodeOutcome) -> None:
+        fields = {k: v for k, v in asdict(out).items() if k != "queries"}
+        store.record_episode(run_id, EpisodeRecord(**fields))
+        tally["n"] += 1
+        tally["ok"] += bool(out.success)
+        tally["err"] += out.error is not None
+        rate = tally["n"] / max(1e-9, time.perf_counter() - tally["t0"]) * 60
+        bar.set_postfix(
+            success=f"{tally['ok']}/{tally['n']}", errors=tally["err"], ep_per_min=f"{rate:.1f}"
+        )
+        bar.update(1)
+
+    if serial:
+        for v, arm in todo:
+            record(_run_job(v.id, arm, replan))
+    else:
+        _execute_pool(suite, policy_spec, todo, workers, replan, record, device)
+    bar.close()
+
+
+def _execute_pool(
+    suite: Suite,
+    policy_spec: str,
+    todo: list[Job],
+    workers: int,
+    replan: int,
+    record: Any,
+    device: str = "cpu",
+) -> None:
+    ctx = get_context("spawn")
+    # Mesa lavapipe starts a rasteriser thread per core in every worker; share the cores instead.
+    render_threads = max(1, (os.cpu_count() or 1) // workers)
+    # The spec, not the object; each worker loads its own (a checkpoint on `device`).
+    init_args = (str(suite.path), policy_spec, 1, render_threads, None, device)
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
+    ) as pool:
+        queue = list(todo)
+        inflight = set()
+        while queue or inflight:
+            while queue and len(inflight) < 2 * workers:
+                v, arm = queue.pop(0)
+                inflight.add(pool.submit(_run_job, v.id, arm, replan))
+            finished, inflight = wait(inflight, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                record(fut.result())

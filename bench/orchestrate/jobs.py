@@ -1,0 +1,451 @@
+"""The job graph of an ablation grid: which jobs exist, what each depends on, and whether its
+output already exists.
+
+A grid expands into five kinds of job: `collect` (scripted-expert demonstrations), `teacher`
+(train an offline teacher on them), `cache` (the teacher's field cache), `train` (one row at one
+seed) and `eval` (one trained row, or an untrained reference, on the suite). Every job is keyed
+by a hash of its resolved inputs, chained through its dependencies' keys: the suite, the
+demonstration count, the resolved training configuration, the evaluation options and the source
+code of the part that runs it. Changing one axis value therefore changes the keys of exactly the
+jobs that depend on it, and every other job keeps its key and its output.
+
+When a job finishes, the orchestrator writes a ledger record (`<dir>/jobs/<key>.json`, atomically)
+next to its output: its inputs, result and timings. The outputs' own markers (`meta.json` of the
+demonstrations, `DONE` in a checkpoint, the store's run status) decide whether a job is cached;
+the ledger explains why a job will run again ("inputs changed: ...").
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from bench.core.errors import ConfigError, UserError
+from bench.orchestrate.grid import OFFLINE_TEACHERS, Grid, Row
+
+KINDS = ("collect", "teacher", "cache", "train", "eval")
+KEY_CHARS = 16  # hex characters of a job key (64 bits)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of work with its resolved inputs; picklable and JSON-serialisable."""
+
+    key: str
+    """Hash of (kind, inputs); names the job's ledger record and output directory."""
+    kind: str
+    """One of KINDS."""
+    slot: str
+    """Identity that survives input changes, e.g. `train/states_16/s0`; the ledger of the same
+    slot under another key says which inputs changed."""
+    label: str
+    """Short human-readable name for the progress view, e.g. `train states_16 s0`."""
+    inputs: dict[str, Any]
+    """Everything the output depends on (hashed into the key)."""
+    params: dict[str, Any]
+    """What the runner needs to do the work: absolute paths, names, options."""
+    deps: tuple[str, ...]
+    """Keys of the jobs that must finish first."""
+    output: str
+    """Where the output lives (a directory, or the results directory for evaluations)."""
+    ledger_dir: str
+    """Directory of this job's ledger record."""
+    cpus: int = 1
+    """CPU cores the job uses (Ray resource request)."""
+    gpus: float = 0.0
+    """GPUs the job requests from Ray (`--gpus-per-train` for teacher, cache and training jobs,
+    a fraction shares one GPU; 0: none). Not an input: it changes no key."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What a backend found at a job's output."""
+
+    state: str
+    """`done` (complete output), `partial` (a resumable start) or `missing`."""
+    detail: str = ""
+    """Where the output is, or what was found (e.g. `12 episodes recorded`)."""
+
+
+class Backend(Protocol):
+    """What the orchestrator needs from the code that does the work (bench.orchestrate.runners)."""
+
+    def suite_hash(self, suite: Path) -> str:
+        """Hash of the suite's content."""
+        ...
+
+    def code_version(self, kind: str) -> str:
+        """Hash of the source code that a job of `kind` runs."""
+        ...
+
+    def resolve_train(self, profile: str, config: dict[str, Any]) -> tuple[dict[str, Any], str]:
+        """The fully resolved training configuration of (profile, switches) and its hash."""
+        ...
+
+    def probe(self, job: Job) -> Probe:
+        """Whether the job's output exists (called in the orchestrator, cheap)."""
+        ...
+
+    def run(self, job: Job) -> dict[str, Any]:
+        """Does the job's work (called in a worker); returns what the ledger records."""
+        ...
+
+
+# ---------------------------------------------------------------------------------------------
+# Hashing.
+
+
+def canonical(data: Any) -> str:
+    """JSON with sorted keys and no whitespace: equal inputs give equal text."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def job_key(kind: str, inputs: Mapping[str, Any]) -> str:
+    return hashlib.sha256(canonical({"kind": kind, "inputs": inputs}).encode()).hexdigest()[
+        :KEY_CHARS
+    ]
+
+
+def hash_files(root: Path, patterns: Iterable[str]) -> str:
+    """Hash of the relative paths and contents of the files (and directories' .py files) that
+    the glob patterns match under root; patterns that match nothing contribute nothing."""
+    files: set[Path] = set()
+    for pattern in patterns:
+        for match in root.glob(pattern):
+            if match.is_dir():
+                files.update(p for p in match.rglob("*.py") if "__pycache__" not in p.parts)
+            elif match.is_file() and match.suffix in (".py", ".yaml", ".yml", ".json"):
+                files.add(match)
+    digest = hashlib.sha256()
+    for path in sorted(files):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()[:KEY_CHARS]
+
+
+def flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    """Nested mappings as one mapping of dotted paths (for explaining what changed)."""
+    if not isinstance(data, Mapping):
+        return {prefix: data}
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        out.update(flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+    return out
+
+
+def changed_inputs(old: Mapping[str, Any], new: Mapping[str, Any], limit: int = 3) -> str:
+    """`a: 1 -> 2, b: x -> y` for the first `limit` differing fields."""
+    old_flat, new_flat = flatten(old), flatten(new)
+    diffs = [
+        f"{k}: {_short(old_flat.get(k, '<unset>'))} -> {_short(new_flat.get(k, '<unset>'))}"
+        for k in sorted(set(old_flat) | set(new_flat))
+        if old_flat.get(k, "<unset>") != new_flat.get(k, "<unset>")
+    ]
+    more = f" (+{len(diffs) - limit} more)" if len(diffs) > limit else ""
+    return ", ".join(diffs[:limit]) + more
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value, default=str) if not isinstance(value, str) else value
+    return text if len(text) <= 24 else text[:21] + "..."
+
+
+# ---------------------------------------------------------------------------------------------
+# The ledger: one JSON record per finished job, written atomically.
+
+
+class Ledger:
+    """Finished-job records under one directory (`<dir>/<key>.json`)."""
+
+    def __init__(self, directory: str | os.PathLike[str]) -> None:
+        self.dir = Path(directory)
+
+    def path(self, key: str) -> Path:
+        return self.dir / f"{key}.json"
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        try:
+            return json.loads(self.path(key).read_text())
+        except (OSError, ValueError):
+            return None  # absent, or a torn file from a crash: treated as not recorded
+
+    def record(self, job: Job, result: Mapping[str, Any], started: float, finished: float) -> None:
+        """Writes the job's record atomically (temporary file, fsync, rename)."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        record = {
+            "key": job.key, "kind": job.kind, "slot": job.slot, "label": job.label,
+            "inputs": job.inputs, "deps": list(job.deps), "output": job.output,
+            "result": dict(result), "started_at": started, "finished_at": finished,
+            "wall_s": round(finished - started, 3),
+        }  # fmt: skip
+        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{job.key}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps(record, indent=1, sort_keys=True, default=str))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path(job.key))
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def previous(self, slot: str, exclude_key: str) -> dict[str, Any] | None:
+        """The most recent record of the same slot under another key, if any."""
+        best: dict[str, Any] | None = None
+        if not self.dir.is_dir():
+            return None
+        for path in self.dir.glob("*.json"):
+            if path.stem == exclude_key:
+                continue
+            rec = self.get(path.stem)
+            if rec and rec.get("slot") == slot:
+                if best is None or rec.get("finished_at", 0) > best.get("finished_at", 0):
+                    best = rec
+        return best
+
+
+# ---------------------------------------------------------------------------------------------
+# Expanding a grid into jobs.
+
+
+@dataclass
+class Layout:
+    """Where a grid run keeps its artefacts and results."""
+
+    work: Path
+    """Artefacts: demonstrations, teachers, checkpoints, job ledgers and logs."""
+    results: Path
+    """The results store and the evaluation jobs' ledger."""
+
+    def __post_init__(self) -> None:
+        self.work, self.results = Path(self.work).resolve(), Path(self.results).resolve()
+
+    @property
+    def work_ledger(self) -> Ledger:
+        return Ledger(self.work / "jobs")
+
+    @property
+    def results_ledger(self) -> Ledger:
+        return Ledger(self.results / "jobs")
+
+    def log_path(self, job: Job) -> Path:
+        return self.work / "logs" / f"{job.slot.replace('/', '_')}-{job.key}.log"
+
+
+@dataclass
+class JobGraph:
+    """The jobs of a grid run in dependency order, and which eval job serves which row."""
+
+    jobs: dict[str, Job] = field(default_factory=dict)
+    """key -> job, dependencies before dependents."""
+    evals: list[tuple[Row, int | None, str]] = field(default_factory=list)
+    """(row, seed, eval job key) for every evaluated row and seed."""
+    suite: Path | None = None
+    profile: str = ""
+
+    def add(self, job: Job) -> Job:
+        """Adds a job unless one with the same key exists (identical work is done once)."""
+        return self.jobs.setdefault(job.key, job)
+
+    def dependents(self) -> dict[str, list[str]]:
+        out: dict[str, list[str]] = {k: [] for k in self.jobs}
+        for job in self.jobs.values():
+            for dep in job.deps:
+                out[dep].append(job.key)
+        return out
+
+
+@dataclass
+class PlanSettings:
+    """Resolved settings of one grid run."""
+
+    grid: Grid
+    profile: str
+    suite: Path
+    layout: Layout
+    threads: int = 1
+    """Torch threads (and CPU request) of each train/teacher job."""
+    only: tuple[str, ...] = ()
+    """Row names or axis names to restrict the run to (empty: every row)."""
+    device: str = "cpu"
+    """torch device of teacher, cache and training jobs (cpu, cuda or auto, resolved where the
+    job runs); like threads, it is a parameter, not an input, so it changes no key."""
+    gpus_per_train: float = 0.0
+    """GPUs each teacher, cache and training job requests from Ray."""
+
+
+def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
+    """Expands the grid's rows into jobs keyed by their resolved inputs."""
+    grid = s.grid
+    graph = JobGraph(suite=s.suite, profile=s.profile)
+    suite_hash = backend.suite_hash(s.suite)
+    rows = grid.selected_rows(s.profile, s.only)
+    collect = (
+        graph.add(_collect_job(s, suite_hash, backend)) if any(r.trained for r in rows) else None
+    )
+    caches: dict[str, Job] = {}
+    for row in rows:
+        if not row.trained:
+            ev = graph.add(_eval_job(s, row, None, None, suite_hash, backend))
+            graph.evals.append((row, None, ev.key))
+            continue
+        assert collect is not None
+        if row.teacher != "none" and row.teacher not in caches:
+            caches[row.teacher] = _teacher_jobs(s, graph, collect, row.teacher, backend)
+        for seed in grid.seeds_for(s.profile):
+            train = graph.add(_train_job(s, row, seed, collect, caches.get(row.teacher), backend))
+            ev = graph.add(_eval_job(s, row, seed, train, suite_hash, backend))
+            graph.evals.append((row, seed, ev.key))
+    return graph
+
+
+def _collect_job(s: PlanSettings, suite_hash: str, backend: Backend) -> Job:
+    episodes = s.grid.episodes_per_task(s.profile)
+    inputs = {"suite": suite_hash, "episodes_per_task": episodes,
+              "code": backend.code_version("collect")}  # fmt: skip
+    key = job_key("collect", inputs)
+    out = s.layout.work / "data" / f"{s.suite.stem}_{episodes}ep-{key}"
+    return Job(
+        key=key, kind="collect", slot="collect", label=f"collect {episodes} demos/task",
+        inputs=inputs, deps=(), output=str(out), ledger_dir=str(s.layout.work_ledger.dir),
+        params={"suite": str(s.suite.resolve()), "episodes_per_task": episodes,
+                "out_dir": str(out), "workers": s.grid.demo_workers},
+        cpus=s.grid.demo_workers,
+    )  # fmt: skip
+
+
+def _teacher_jobs(
+    s: PlanSettings, graph: JobGraph, collect: Job, teacher: str, backend: Backend
+) -> Job:
+    """The cache job of a teacher, after the job that trains it when it is an offline one."""
+    deps, trained_by = (collect.key,), None
+    data_dir = collect.output
+    ledger = str(s.layout.work_ledger.dir)
+    common = {"teacher": teacher, "data_dir": data_dir, "profile": s.profile,
+              "threads": s.threads, "device": s.device}  # fmt: skip
+    if teacher in OFFLINE_TEACHERS:
+        inputs = {"data": collect.key, "teacher": teacher, "profile": s.profile,
+                  "code": backend.code_version("teacher")}  # fmt: skip
+        key = job_key("teacher", inputs)
+        graph.add(Job(
+            key=key, kind="teacher", slot=f"teacher/{teacher}", label=f"teacher {teacher}",
+            inputs=inputs, params=common, deps=deps, output=data_dir, ledger_dir=ledger,
+            cpus=s.threads, gpus=s.gpus_per_train,
+        ))  # fmt: skip
+        deps, trained_by = (key,), key
+    inputs = {"data": collect.key, "teacher": teacher, "teacher_job": trained_by,
+              "profile": s.profile, "code": backend.code_version("cache")}  # fmt: skip
+    return graph.add(Job(
+        key=job_key("cache", inputs), kind="cache", slot=f"cache/{teacher}",
+        label=f"cache {teacher}", inputs=inputs, params=common, deps=deps, output=data_dir,
+        ledger_dir=ledger, cpus=s.threads, gpus=s.gpus_per_train,
+    ))  # fmt: skip
+
+
+def _train_job(
+    s: PlanSettings, row: Row, seed: int, collect: Job, cache: Job | None, backend: Backend
+) -> Job:
+    switches = {**row.config, **s.grid.train_overrides(s.profile), "seed": seed}
+    try:
+        resolved, cfg_hash = backend.resolve_train(s.profile, switches)
+    except ConfigError as err:
+        raise ConfigError(str(s.grid.path), row.source, f"{err.field}: {err.expected}") from None
+    except UserError as err:
+        raise ConfigError(str(s.grid.path), row.source, str(err)) from None
+    inputs = {
+        "data": collect.key, "cache": cache.key if cache else None, "profile": s.profile,
+        "config": resolved, "config_hash": cfg_hash, "code": backend.code_version("train"),
+    }  # fmt: skip
+    key = job_key("train", inputs)
+    out = s.layout.work / "train" / f"{row.name}_s{seed}-{key}"
+    deps = (collect.key,) + ((cache.key,) if cache else ())
+    return Job(
+        key=key, kind="train", slot=f"train/{row.name}/s{seed}", label=f"train {row.name} s{seed}",
+        inputs=inputs, deps=deps, output=str(out), ledger_dir=str(s.layout.work_ledger.dir),
+        params={"profile": s.profile, "switches": switches, "data_dir": collect.output,
+                "out_dir": str(out), "config_hash": cfg_hash, "threads": s.threads,
+                "device": s.device},
+        cpus=s.threads, gpus=s.gpus_per_train,
+    )  # fmt: skip
+
+
+def _eval_job(
+    s: PlanSettings, row: Row, seed: int | None, train: Job | None, suite_hash: str,
+    backend: Backend,
+) -> Job:  # fmt: skip
+    ev = s.grid.eval
+    categories = list(ev.categories) if ev.categories else None
+    inputs = {
+        "policy": train.key if train else row.policy, "suite": suite_hash, "name": row.name,
+        "axis": row.axis, "seed": seed, "categories": categories, "clean_arm": ev.clean_arm,
+        "code": backend.code_version("eval"),
+    }  # fmt: skip
+    key = job_key("eval", inputs)
+    suffix = "" if seed is None else f" s{seed}"
+    config = {
+        "axis": row.axis, "row": row.name, "seed": seed, "profile": s.profile,
+        "overrides": row.overrides, "report_row": row.report_row, "grid": s.grid.path.name,
+        "train_config_hash": train.params["config_hash"] if train else None, "job": key,
+    }  # fmt: skip
+    return Job(
+        key=key, kind="eval", slot=f"eval/{row.name}" + ("" if seed is None else f"/s{seed}"),
+        label=f"eval {row.name}{suffix}", inputs=inputs, deps=(train.key,) if train else (),
+        output=str(s.layout.results), ledger_dir=str(s.layout.results_ledger.dir),
+        params={"suite": str(s.suite.resolve()), "policy": train.output if train else row.policy,
+                "results_dir": str(s.layout.results), "name": row.name, "config": config,
+                "categories": categories, "workers": ev.workers, "clean_arm": ev.clean_arm,
+                "train_ledger": train.ledger_dir if train else None,
+                "train_key": train.key if train else None},
+        cpus=ev.workers,
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# Assessing the plan: what is cached, what will run and why.
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """The plan's verdict on one job."""
+
+    action: str
+    """`cached` (output exists), `resume` (partial output), `run`, or `unneeded` (missing, but
+    every job that depends on it is cached)."""
+    reason: str
+    """Why, in words: `output exists: ...`, `no output`, `inputs changed: ...`."""
+
+
+def assess(graph: JobGraph, backend: Backend) -> dict[str, Assessment]:
+    """Probes every job's output; jobs whose dependents are all cached are not needed."""
+    probes = {k: backend.probe(j) for k, j in graph.jobs.items()}
+    dependents = graph.dependents()
+    needed: dict[str, bool] = {}
+    for key in reversed(list(graph.jobs)):  # dependents come after their dependencies
+        job = graph.jobs[key]
+        missing = probes[key].state != "done"
+        needed[key] = missing and (job.kind == "eval" or any(needed[d] for d in dependents[key]))
+    return {k: _verdict(graph.jobs[k], probes[k], needed[k]) for k in graph.jobs}
+
+
+def _verdict(job: Job, probe: Probe, needed: bool) -> Assessment:
+    if probe.state == "done":
+        return Assessment("cached", f"output exists: {probe.detail}")
+    if not needed:
+        return Assessment("unneeded", "not needed: every job depending on it is cached")
+    if probe.state == "partial":
+        return Assessment("resume", f"partial output: {probe.detail}")
+    previous = Ledger(job.ledger_dir).previous(job.slot, job.key)
+    if previous is not None:
+        return Assessment(
+            "run", f"inputs changed: {changed_inputs(previous['inputs'], job.inputs)}"
+        )
+    return Assessment("run", "no output")

@@ -1,0 +1,227 @@
+"""The real job runners: each job kind calls one library function of the harness.
+
+The library modules are imported inside the runners, so planning a grid (and `--dry-run`) needs
+neither the simulator nor, apart from resolving training configurations, torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import json
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from bench.core.errors import UserError
+from bench.core.paths import REPO
+from bench.orchestrate.jobs import Job, Ledger, Probe, hash_files
+
+# The source each job kind runs: editing any of it changes the keys of that kind's jobs.
+CODE: dict[str, tuple[str, ...]] = {
+    "collect": ("bench/core", "bench/suite.py", "bench/tasks", "bench/sim", "bench/data",
+                "bench/policies/protocol.py"),
+    "teacher": ("bench/core", "bench/data", "bench/teachers", "models/teachers"),
+    "cache": ("bench/core", "bench/data", "bench/teachers", "models/teachers"),
+    "train": ("bench/core", "bench/data", "bench/training", "models"),
+    "eval": ("bench/core", "bench/suite.py", "bench/tasks", "bench/sim", "bench/policies",
+             "bench/evaluation", "bench/store.py"),
+}  # fmt: skip
+LIBRARIES: dict[str, tuple[str, ...]] = {
+    "collect": ("mani-skill", "sapien"),
+    "teacher": ("torch",),
+    "cache": ("torch",),
+    "train": ("torch",),
+    "eval": ("mani-skill", "sapien", "torch"),
+}
+DONE_MARKER = "DONE"  # written by bench.training.trainer into a finished checkpoint directory
+
+
+@cache
+def _library_versions(kind: str) -> dict[str, str]:
+    out = {}
+    for name in LIBRARIES[kind]:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+@dataclasses.dataclass
+class HarnessBackend:
+    """Runs jobs with the harness's own library functions (bench.data.demos, bench.teachers,
+    bench.training.trainer, bench.evaluation.evaluate); probes their outputs through their own
+    markers."""
+
+    root: Path = REPO
+    """Checkout whose source code versions the jobs."""
+
+    def suite_hash(self, suite: Path) -> str:
+        from bench.suite import load_suite
+
+        return load_suite(suite).raw_hash
+
+    def code_version(self, kind: str) -> str:
+        libs = ",".join(f"{k}={v}" for k, v in _library_versions(kind).items())
+        return f"{hash_files(self.root, CODE[kind])}/{libs}"
+
+    def resolve_train(self, profile: str, config: dict[str, Any]) -> tuple[dict[str, Any], str]:
+        import bench.training.trainer as train_module
+        from bench.training.trainer import resolve_config
+
+        cfg = resolve_config(profile, dict(config))
+        data = cfg.to_dict() if hasattr(cfg, "to_dict") else dataclasses.asdict(cfg)
+        # Fields that do not change what is computed (threads, logging) stay out of the key.
+        for name in getattr(train_module, "NON_SEMANTIC", ()):
+            data.pop(name, None)
+        return json.loads(json.dumps(data, default=str)), str(cfg.hash())
+
+    # -- outputs ------------------------------------------------------------------------------
+
+    def probe(self, job: Job) -> Probe:
+        return {
+            "collect": _probe_collect, "teacher": _probe_recorded, "cache": _probe_recorded,
+            "train": _probe_train, "eval": _probe_eval,
+        }[job.kind](job)  # fmt: skip
+
+    # -- work ---------------------------------------------------------------------------------
+
+    def run(self, job: Job) -> dict[str, Any]:
+        return {
+            "collect": _run_collect, "teacher": _run_teacher, "cache": _run_cache,
+            "train": _run_train, "eval": _run_eval,
+        }[job.kind](job.params)  # fmt: skip
+
+
+def _probe_collect(job: Job) -> Probe:
+    out = Path(job.output)
+    if (out / "meta.json").is_file():
+        return Probe("done", str(out))
+    episodes = sum(1 for _ in out.rglob("ep_*.h5")) if out.is_dir() else 0
+    if episodes:
+        return Probe("partial", f"{episodes} episodes in {out}")
+    return Probe("missing")
+
+
+def _probe_recorded(job: Job) -> Probe:
+    """Teachers and caches: done when the ledger recorded a result whose path still exists."""
+    record = Ledger(job.ledger_dir).get(job.key)
+    path = (record or {}).get("result", {}).get("path")
+    if path and Path(path).exists():
+        return Probe("done", path)
+    return Probe("missing")
+
+
+def _probe_train(job: Job) -> Probe:
+    out = Path(job.output)
+    checkpoint = _checkpoint_of(job.ledger_dir, job.key, out)
+    if (checkpoint / DONE_MARKER).is_file():
+        return Probe("done", str(checkpoint))
+    if out.is_dir() and any(out.iterdir()):
+        return Probe("partial", f"unfinished checkpoint in {out}")
+    return Probe("missing")
+
+
+def _checkpoint_of(ledger_dir: str, key: str, default: Path) -> Path:
+    record = Ledger(ledger_dir).get(key)
+    path = (record or {}).get("result", {}).get("checkpoint")
+    return Path(path) if path else default
+
+
+def _probe_eval(job: Job) -> Probe:
+    from bench.store import DB_NAME, Store
+
+    results = Path(job.params["results_dir"])
+    if not (results / DB_NAME).is_file():
+        return Probe("missing")
+    store = Store(results, create=False)
+    try:
+        record = Ledger(job.ledger_dir).get(job.key)
+        run_id = (record or {}).get("result", {}).get("run_id")
+        if run_id is None:  # finished or interrupted before the ledger was written
+            found = store.query_df(
+                "SELECT run_id FROM runs WHERE json_extract(config_json, '$.job') = ? "
+                "ORDER BY updated_at DESC LIMIT 1", (job.key,),
+            )  # fmt: skip
+            run_id = found["run_id"].iloc[0] if len(found) else None
+        if run_id is None:
+            return Probe("missing")
+        status = store.query_df("SELECT status FROM runs WHERE run_id = ?", (run_id,))
+        if len(status) and status["status"].iloc[0] == "done":
+            return Probe("done", f"run {run_id} in {results}")
+        count = store.query_df("SELECT COUNT(*) AS n FROM episodes WHERE run_id = ?", (run_id,))
+        n = int(count["n"].iloc[0])
+        return Probe("partial", f"run {run_id}, {n} episodes recorded") if n else Probe("missing")
+    finally:
+        store.close()
+
+
+def _run_collect(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.data.demos import collect
+
+    collect(Path(p["suite"]), int(p["episodes_per_task"]), Path(p["out_dir"]),
+            workers=int(p["workers"]), progress=True)  # fmt: skip
+    if not (Path(p["out_dir"]) / "meta.json").is_file():
+        raise UserError(f"collection finished without writing {p['out_dir']}/meta.json")
+    return {"path": p["out_dir"]}
+
+
+def _run_teacher(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.teachers import train_teacher
+
+    path = train_teacher(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
+                         device=p.get("device"), threads=int(p["threads"]),
+                         progress=True)  # fmt: skip
+    return {"path": str(path)}
+
+
+def _run_cache(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.teachers import build_cache
+
+    path = build_cache(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
+                       device=p.get("device"), threads=int(p["threads"]),
+                       progress=True)  # fmt: skip
+    return {"path": str(path)}
+
+
+def _run_train(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.core.devices import resolve_device
+    from bench.training.trainer import resolve_config, train
+
+    # Threads and the device do not enter the config hash: the worker's share is set here.
+    cfg = resolve_config(p["profile"], {**p["switches"], "threads": int(p["threads"])})
+    cfg = dataclasses.replace(cfg, device=resolve_device(p.get("device")))
+    if str(cfg.hash()) != p["config_hash"]:  # the profile or training code was edited meanwhile
+        raise UserError(
+            f"training configuration changed since planning ({p['config_hash']} -> {cfg.hash()}): "
+            "the profile or the training code was edited during the run; rerun "
+            "`perturbation-suite run` to replan"
+        )
+    checkpoint = Path(train(cfg, Path(p["data_dir"]), Path(p["out_dir"]), progress=True))
+    if not (checkpoint / DONE_MARKER).is_file():
+        raise UserError(f"training returned without a {DONE_MARKER} marker in {checkpoint}")
+    done = json.loads((checkpoint / DONE_MARKER).read_text() or "{}")
+    return {"checkpoint": str(checkpoint), "device": done.get("device", cfg.device)}
+
+
+def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.evaluation.evaluate import evaluate
+    from bench.store import Store
+
+    policy = p["policy"]
+    if p.get("train_ledger"):  # a trained row: the checkpoint its train job recorded
+        policy = str(_checkpoint_of(p["train_ledger"], p["train_key"], Path(policy)))
+    run_id = evaluate(
+        Path(p["suite"]), policy, Path(p["results_dir"]), p["name"], dict(p["config"]),
+        categories=p["categories"], workers=int(p["workers"]), clean_arm=bool(p["clean_arm"]),
+        progress=True,
+    )  # fmt: skip
+    store = Store(p["results_dir"], create=False)
+    try:
+        status = store.run_info(run_id)["status"]
+    finally:
+        store.close()
+    if status != "done":
+        raise UserError(f"evaluation {p['name']} ended with run {run_id} in status {status!r}")
+    return {"run_id": run_id}

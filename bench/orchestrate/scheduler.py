@@ -1,0 +1,543 @@
+"""`perturbation-suite run`: expand an ablation grid into jobs and run what is not done yet.
+
+The plan is the job graph of bench.orchestrate.jobs with a verdict per job (cached, resume, run,
+not needed).
+The scheduler starts every job whose dependencies are finished, as executor slots free up; a
+failed job marks the jobs that depend on it as skipped, and everything else still runs. Finished
+jobs are recorded in their ledgers as they finish, so an interrupted run (Ctrl-C, kill -9, a lost
+machine) continues where it stopped when the same command is run again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from bench.core.errors import ConfigError, UserError
+from bench.orchestrate.executors import Bar, LocalExecutor, RayExecutor
+from bench.orchestrate.grid import Grid, load_grid
+from bench.orchestrate.jobs import (
+    KINDS,
+    Assessment,
+    Backend,
+    Job,
+    JobGraph,
+    Layout,
+    Ledger,
+    PlanSettings,
+    assess,
+    build_graph,
+)
+
+EXECUTORS = ("local", "ray")
+POLL_S = 0.5  # scheduler tick: event wait, view refresh
+MANIFEST = "grid.json"  # <results>/grid.json: the rows of the last run and their store runs
+
+
+@dataclass
+class RunArgs:
+    """Arguments of one grid run (the flags of `perturbation-suite run`)."""
+
+    grid: Path
+    """The ablation grid file, e.g. suites/ablations/arps.yaml."""
+    profile: str | None = None
+    """Scale profile (quick | mini | paper); None: the grid's `profile`."""
+    suite: Path | None = None
+    """Suite to collect demos on and evaluate against; None: the grid's `suite`."""
+    executor: str = "local"
+    """`local` (a pool of worker processes) or `ray`."""
+    jobs: int = 2
+    """Jobs run at once by the local executor; each train job then uses cores/jobs threads."""
+    ray_address: str | None = None
+    """Ray cluster to submit to (e.g. `auto`, `ray://host:10001`); None starts a local instance."""
+    ray_cpus: int = 2
+    """CPUs of the local Ray instance started when no address is given."""
+    dry_run: bool = False
+    """Print the plan (what will run, what is cached and why) and run nothing."""
+    results: Path = Path("results")
+    """Results directory: the store that evaluations write, and their job ledger."""
+    work: Path = Path("runs")
+    """Artefact directory: demonstrations, teachers, checkpoints, job ledgers and logs."""
+    only: tuple[str, ...] = ()
+    """Restrict the run to these row or axis names (and the jobs they need)."""
+    device: str = "cpu"
+    """torch device of the teacher, cache and training jobs: cpu, cuda or auto."""
+    gpus_per_train: float = 0.0
+    """GPUs each teacher, cache and training job requests from Ray (a fraction shares one)."""
+
+
+@dataclass
+class RunSummary:
+    """What a grid run planned and what became of each job."""
+
+    graph: JobGraph
+    verdicts: dict[str, Assessment]
+    """The plan's verdict per job key."""
+    states: dict[str, str] = field(default_factory=dict)
+    """Final state per job key: cached, done, failed, skipped, unneeded (or planned, dry run)."""
+    failures: dict[str, str] = field(default_factory=dict)
+    """Job key -> why it failed or was skipped."""
+    manifest: Path | None = None
+    """`<results>/grid.json` when written."""
+
+    @property
+    def executed(self) -> list[str]:
+        """Keys of the jobs that ran to completion in this run."""
+        return [k for k, s in self.states.items() if s == "done"]
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.failures else 0
+
+
+def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None) -> RunSummary:
+    """Plans the grid, prints the plan, and unless `dry_run` runs every job not yet done."""
+    out = out or sys.stdout
+    if args.executor not in EXECUTORS:
+        raise UserError(f"--executor {args.executor}: expected one of {', '.join(EXECUTORS)}")
+    if args.jobs < 1:
+        raise UserError(f"--jobs {args.jobs}: expected at least 1")
+    check_devices(args)
+    if backend is None:
+        from bench.orchestrate.runners import HarnessBackend
+
+        backend = HarnessBackend()
+    grid = load_grid(args.grid)
+    settings = PlanSettings(
+        grid=grid, profile=args.profile or grid.profile, suite=_suite_path(args, grid),
+        layout=Layout(args.work, args.results), threads=threads_per_job(args.jobs),
+        only=tuple(args.only), device=args.device, gpus_per_train=args.gpus_per_train,
+    )  # fmt: skip
+    if args.dry_run:
+        graph = build_graph(settings, backend)
+        verdicts = assess(graph, backend)
+        print_plan(settings, graph, verdicts, out, detailed=True)
+        return RunSummary(graph, verdicts, states={k: v.action for k, v in verdicts.items()})
+    settings.layout.work.mkdir(parents=True, exist_ok=True)
+    with _exclusive(settings.layout.work), _sigterm_as_interrupt():
+        # Planned under the lock: no other run changes the outputs between plan and execution.
+        graph = build_graph(settings, backend)
+        verdicts = assess(graph, backend)
+        print_plan(settings, graph, verdicts, out, detailed=False)
+        summary = RunSummary(graph, verdicts)
+        executor = _make_executor(args, backend, settings.threads)
+        view = JobView(graph, out)
+        try:
+            Scheduler(graph, verdicts, executor, settings.layout, view, summary).run()
+        except KeyboardInterrupt:
+            view.close()
+            out.write(f"interrupted after {len(summary.executed)} finished jobs; run the same "
+                      "command again to continue\n")  # fmt: skip
+            raise
+        finally:
+            executor.close()
+            view.close()
+            summary.manifest = write_manifest(settings, graph, summary)
+    print_summary(settings, summary, out)
+    return summary
+
+
+def check_devices(args: RunArgs) -> None:
+    """Refuses `--device` / `--gpus-per-train` combinations that could only fail in the jobs."""
+    from bench.core.devices import DEVICE_CHOICES, resolve_device
+
+    gpus = args.gpus_per_train
+    if args.device not in DEVICE_CHOICES:
+        raise UserError(f"--device {args.device}: expected one of {', '.join(DEVICE_CHOICES)}")
+    if not gpus >= 0 or (gpus > 1 and not float(gpus).is_integer()):
+        raise UserError(
+            f"--gpus-per-train {gpus:g}: expected a fraction in [0, 1] or a whole number of GPUs"
+        )
+    if args.executor == "local" and gpus:
+        raise UserError(
+            f"--gpus-per-train {gpus:g}: a Ray resource request (--executor ray); the local "
+            "executor runs the jobs on this machine, where --device cuda uses its GPU"
+        )
+    if args.executor == "local":
+        resolve_device(args.device)  # the jobs run here: `cuda` without a GPU fails at once
+
+
+def threads_per_job(parallel: int) -> int:
+    """Torch/OpenMP threads per job so that parallel jobs do not oversubscribe the cores."""
+    return max(1, available_cores() // max(1, parallel))
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its affinity mask, where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _suite_path(args: RunArgs, grid: Grid) -> Path:
+    if args.suite is not None:
+        if not Path(args.suite).is_file():
+            raise UserError(f"--suite {args.suite}: no such file")
+        return Path(args.suite)
+    if grid.suite is None:
+        raise ConfigError(str(grid.path), "suite", "a suite file (or pass --suite)")
+    if grid.suite.is_absolute() or grid.suite.is_file():
+        found = grid.suite if grid.suite.is_file() else None
+    else:  # relative to the current directory, else to the grid's directory or one above it
+        bases = [grid.path.resolve().parent, *grid.path.resolve().parents]
+        found = next((b / grid.suite for b in bases if (b / grid.suite).is_file()), None)
+    if found is None:
+        raise ConfigError(
+            str(grid.path), "suite", f"an existing suite file ({grid.suite} not found)"
+        )
+    return found
+
+
+def _make_executor(args: RunArgs, backend: Backend, threads: int) -> Any:
+    if args.executor == "ray":
+        return RayExecutor(backend, threads, address=args.ray_address, num_cpus=args.ray_cpus,
+                           gpus=args.gpus_per_train)  # fmt: skip
+    return LocalExecutor(backend, args.jobs, threads)
+
+
+@contextlib.contextmanager
+def _exclusive(work: Path) -> Iterator[None]:
+    """Holds `<work>/.run.lock` so that two runs never write the same artefacts at once; the
+    lock is the kernel's and disappears with the process, even after kill -9."""
+    import fcntl
+
+    path = work / ".run.lock"
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise UserError(
+                f"{work} is in use by a running `perturbation-suite run` ({holder}); wait for it "
+                "or pass another --work directory"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}\n")
+        f.flush()
+        yield
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops the jobs as Ctrl-C does, instead of leaving them to their watchdogs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+# ---------------------------------------------------------------------------------------------
+# Scheduling.
+
+
+class Scheduler:
+    """Starts ready jobs as slots free up and records each as it finishes."""
+
+    def __init__(
+        self, graph: JobGraph, verdicts: dict[str, Assessment], executor: Any, layout: Layout,
+        view: JobView, summary: RunSummary,
+    ) -> None:  # fmt: skip
+        self.graph, self.executor, self.layout, self.view = graph, executor, layout, view
+        self.summary = summary
+        self.states = summary.states
+        for key, verdict in verdicts.items():
+            self.states[key] = {"cached": "cached", "unneeded": "unneeded"}.get(
+                verdict.action, "queued"
+            )
+        self.started: dict[str, float] = {}
+        # Upstream kinds first (a teacher unblocks many trainings), then in plan order.
+        rank = {kind: i for i, kind in enumerate(KINDS)}
+        self.ready_order = sorted(graph.jobs.items(), key=lambda kv: rank[kv[1].kind])
+
+    def run(self) -> None:
+        self.view.start(self.states)
+        try:
+            while True:
+                self._launch_ready()
+                if not self.started:
+                    for key in [k for k, s in self.states.items() if s == "queued"]:
+                        self._finish(key, "skipped", "a dependency is not available")
+                    break
+                for kind, key, payload in self.executor.poll(POLL_S):
+                    self._handle(kind, key, payload)
+                self.view.tick()
+        except KeyboardInterrupt:
+            self.executor.cancel()
+            for key in self.started:
+                self.states[key] = "interrupted"
+            raise
+
+    def _launch_ready(self) -> None:
+        for key, job in self.ready_order:
+            if self.states[key] != "queued":
+                continue
+            deps = [self.states[d] for d in job.deps]
+            bad = [d for d in job.deps if self.states[d] in ("failed", "skipped")]
+            if bad:
+                why = f"dependency failed: {self.graph.jobs[bad[0]].label}"
+                self._finish(key, "skipped", why)
+            elif all(s in ("cached", "done") for s in deps) and self.executor.free_slots() > 0:
+                self.executor.submit(job, self.layout.log_path(job))
+                self.started[key] = time.time()
+                self.states[key] = "running"
+                self.view.changed(key, "running", f"log: {self.layout.log_path(job)}")
+
+    def _handle(self, kind: str, key: str, payload: Any) -> None:
+        if kind == "progress":
+            self.view.progress(key, payload)
+            return
+        started = self.started.pop(key, time.time())
+        if kind == "done":
+            job = self.graph.jobs[key]
+            try:
+                Ledger(job.ledger_dir).record(job, payload, started, time.time())
+            except OSError as err:
+                self._finish(key, "failed", f"could not write its ledger record: {err}")
+                return
+            self._finish(key, "done", _duration(time.time() - started))
+        else:
+            log = self.layout.log_path(self.graph.jobs[key])
+            self._finish(key, "failed", f"{payload} (log: {log})")
+
+    def _finish(self, key: str, state: str, detail: str) -> None:
+        self.states[key] = state
+        if state in ("failed", "skipped"):
+            self.summary.failures[key] = detail
+        self.view.changed(key, state, detail)
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(seconds)
+    if seconds >= 3600:
+        return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
+    return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
+
+
+# ---------------------------------------------------------------------------------------------
+# The live view.
+
+STATE_ORDER = ("running", "failed", "skipped", "interrupted", "queued", "done", "cached")
+
+
+class JobView:
+    """One view of every job and, for running jobs, their own progress bar.
+
+    On a terminal it redraws a block in place (at most every POLL_S); anywhere else (a pipe, a
+    file, CI logs) it prints one plain line per state change and, now and then, the progress of
+    the running jobs.
+    """
+
+    PLAIN_PROGRESS_S = 30.0
+
+    def __init__(self, graph: JobGraph, stream: TextIO, live: bool | None = None) -> None:
+        self.graph, self.stream = graph, stream
+        isatty = getattr(stream, "isatty", None)
+        self.live = bool(isatty and isatty()) if live is None else live
+        self.states: dict[str, str] = {}
+        self.bars: dict[str, list[Bar]] = {}
+        self.t0 = time.time()
+        self._drawn = 0
+        self._closed = False
+        self._last_draw = 0.0
+        self._last_plain_progress = time.time()
+
+    def start(self, states: dict[str, str]) -> None:
+        self.states = states
+        self.tick(force=True)
+
+    def changed(self, key: str, state: str, detail: str = "") -> None:
+        if state != "running":
+            self.bars.pop(key, None)
+        if not self.live:
+            self._line(f"{state:<8} {self.graph.jobs[key].label}  {detail}".rstrip())
+
+    def progress(self, key: str, bars: list[Bar]) -> None:
+        self.bars[key] = bars
+
+    def tick(self, force: bool = False) -> None:
+        now = time.time()
+        if self.live and (force or now - self._last_draw >= POLL_S):
+            self._redraw()
+            self._last_draw = now
+        elif not self.live and now - self._last_plain_progress >= self.PLAIN_PROGRESS_S:
+            self._last_plain_progress = now
+            for key, bars in self.bars.items():
+                if bars and self.states.get(key) == "running":
+                    self._line(f"running  {self.graph.jobs[key].label}  {format_bar(bars[0], 0)}")
+
+    def close(self) -> None:
+        """Draws the final state once; later calls do nothing."""
+        if self.live and self.states and not self._closed:
+            self._redraw()
+        self._closed = True
+
+    def _line(self, text: str) -> None:
+        stamp = time.strftime("%H:%M:%S")
+        self.stream.write(f"[{stamp}] {text}\n")
+        self.stream.flush()
+
+    def _redraw(self) -> None:
+        import shutil
+
+        size = shutil.get_terminal_size((100, 30))
+        lines = self.render(size.columns - 1, max(3, size.lines - 2))
+        up = f"\x1b[{self._drawn}F" if self._drawn else ""
+        self.stream.write(up + "\x1b[J" + "\n".join(lines) + "\n")
+        self.stream.flush()
+        self._drawn = len(lines)
+
+    def render(self, width: int, height: int) -> list[str]:
+        """The view as lines of at most `width` characters, at most `height` lines."""
+        counts = {s: 0 for s in STATE_ORDER}
+        for state in self.states.values():
+            counts[state] = counts.get(state, 0) + 1
+        header = f"jobs {len(self.states)}: " + ", ".join(
+            f"{n} {s}" for s, n in counts.items() if n or s in ("running", "queued", "done")
+        )
+        header += f"   [{_duration(time.time() - self.t0)}]"
+        keys = [k for s in STATE_ORDER for k in self.graph.jobs if self.states.get(k) == s]
+        label_w = min(32, max((len(self.graph.jobs[k].label) for k in keys), default=10))
+        body = [self._job_line(k, label_w, width) for k in keys]
+        if len(body) > height - 1:
+            hidden = len(body) - (height - 2)
+            body = body[: height - 2] + [f"  ... {hidden} more"]
+        return [header[:width]] + [line[:width] for line in body]
+
+    def _job_line(self, key: str, label_w: int, width: int) -> str:
+        state, label = self.states[key], self.graph.jobs[key].label
+        line = f"  {state:<8} {label[:label_w]:<{label_w}}"
+        bars = self.bars.get(key)
+        if state == "running" and bars:
+            line += "  " + format_bar(bars[0], max(10, min(30, width - len(line) - 40)))
+        return line
+
+
+def format_bar(bar: Bar, cells: int) -> str:
+    """`desc [#####.....] 12/40 episodes 1m02s` (no cells when `cells` is 0)."""
+    done = f"{bar.n:g}" + (f"/{bar.total:g}" if bar.total else "")
+    meter = ""
+    if cells and bar.total:
+        filled = int(cells * min(1.0, bar.n / bar.total))
+        meter = "[" + "#" * filled + "." * (cells - filled) + "] "
+    desc = f"{bar.desc}: " if bar.desc else ""
+    return f"{desc}{meter}{done} {bar.unit} {_duration(time.time() - bar.started)}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Reporting.
+
+
+def print_plan(
+    s: PlanSettings, graph: JobGraph, verdicts: dict[str, Assessment], out: TextIO,
+    detailed: bool,
+) -> None:  # fmt: skip
+    counts: dict[str, int] = {}
+    for v in verdicts.values():
+        counts[v.action] = counts.get(v.action, 0) + 1
+    words = {"run": "to run", "resume": "to resume", "cached": "cached", "unneeded": "not needed"}
+    tally = ", ".join(f"{counts[a]} {w}" for a, w in words.items() if counts.get(a))
+    out.write(f"grid {s.grid.path} | profile {s.profile} | suite {s.suite} | "
+              f"{len(graph.jobs)} jobs: {tally}\n")  # fmt: skip
+    if detailed:
+        action_w = {"run": "will run", "resume": "will resume", "cached": "cached",
+                    "unneeded": "skip"}  # fmt: skip
+        label_w = max((len(j.label) for j in graph.jobs.values()), default=10)
+        for key, job in graph.jobs.items():
+            v = verdicts[key]
+            out.write(f"  {action_w[v.action]:<11} {job.label:<{label_w}}  {key}  {v.reason}\n")
+    out.flush()
+
+
+def print_summary(s: PlanSettings, summary: RunSummary, out: TextIO) -> None:
+    counts: dict[str, int] = {}
+    for state in summary.states.values():
+        counts[state] = counts.get(state, 0) + 1
+    out.write("finished: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) + "\n")
+    for key, why in summary.failures.items():
+        out.write(f"  {summary.states[key]:<8} {summary.graph.jobs[key].label}: {why}\n")
+    out.write(f"results: {s.layout.results} (store.sqlite; rows of this run in {MANIFEST})\n")
+    out.write(f"next: perturbation-suite table --results {s.layout.results}\n")
+    out.flush()
+
+
+def write_manifest(s: PlanSettings, graph: JobGraph, summary: RunSummary) -> Path:
+    """`<results>/grid.json`: each evaluated row and seed of the grid, its eval job, state and
+    store run. Rows outside this run (`--only`) keep their entries from earlier runs of the same
+    grid, profile and suite."""
+    ident = {"grid": str(s.grid.path.resolve()), "profile": s.profile,
+             "suite": str(s.suite.resolve())}  # fmt: skip
+    entries: dict[tuple[str, Any], dict[str, Any]] = {}
+    with contextlib.suppress(UserError, ValueError, KeyError):
+        old = load_manifest(s.layout.results)
+        if {k: old.get(k) for k in ident} == ident:
+            entries = {(r["name"], r["seed"]): r for r in old["rows"]}
+    for row, seed, key in graph.evals:
+        entries[(row.name, seed)] = {
+            "name": row.name, "axis": row.axis, "seed": seed, "report_row": row.report_row,
+            "policy": row.policy or "trained", "overrides": row.overrides, "job": key,
+            "state": summary.states.get(key), "run_id": _run_of(graph.jobs[key]),
+        }  # fmt: skip
+    order = {r.name: i for i, r in enumerate(s.grid.rows())}
+    rows = sorted(entries.values(), key=lambda r: (order.get(r["name"], len(order)),
+                                                  r["seed"] is None, r["seed"] or 0))  # fmt: skip
+    data = {**ident, "written_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "rows": rows}
+    s.layout.results.mkdir(parents=True, exist_ok=True)
+    path = s.layout.results / MANIFEST
+    fd, tmp = tempfile.mkstemp(dir=s.layout.results, prefix=".grid.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=1)
+    os.replace(tmp, path)
+    return path
+
+
+def _run_of(job: Job) -> str | None:
+    """The store run of an eval job: from its ledger record, else looked up by the job key that
+    every evaluation stores in its config."""
+    record = Ledger(job.ledger_dir).get(job.key)
+    if record:
+        return record.get("result", {}).get("run_id")
+    from bench.store import DB_NAME, Store
+
+    if not (Path(job.output) / DB_NAME).is_file():
+        return None
+    store = Store(job.output, create=False)
+    try:
+        found = store.query_df(
+            "SELECT run_id FROM runs WHERE json_extract(config_json, '$.job') = ? "
+            "ORDER BY updated_at DESC LIMIT 1", (job.key,),
+        )  # fmt: skip
+    finally:
+        store.close()
+    return str(found["run_id"].iloc[0]) if len(found) else None
+
+
+def load_manifest(results: str | os.PathLike[str]) -> dict[str, Any]:
+    """The manifest of the last grid run into `results` (UserError when there is none)."""
+    path = Path(results) / MANIFEST
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"no {MANIFEST} in {results}: run `perturbation-suite run GRID`") from None
+
+
+__all__ = ["Job", "RunArgs", "RunSummary", "load_manifest", "run", "threads_per_job"]

@@ -1,0 +1,319 @@
+"""Policies the rollout engine serves, resolved from a spec: `expert`, `random`, a checkpoint
+directory, `module.path:factory[?key=value&...]`, any importable object implementing the
+Policy protocol, or `ws://HOST:PORT`, a policy server (bench/policies/remote.py; docs/policies.md).
+
+Evaluation workers are separate processes, so a policy travels as its spec string and every
+process builds its own from it; nothing here needs the policy object to be picklable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import os
+import re
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+from urllib.parse import parse_qsl, urlencode
+
+import numpy as np
+
+from bench.core.errors import UserError
+from bench.policies.protocol import Observation, Policy
+from bench.policies.remote import connected, open_remote, parse_remote_spec
+
+if TYPE_CHECKING:
+    from bench.suite import Suite
+
+BUILTIN_SPECS = ("expert", "random", "random:images")
+SPEC_FORMS = (
+    "'expert', 'random', a checkpoint directory with config.json and model.safetensors, "
+    "module.path:factory[?key=value&...] or ws://HOST:PORT (a policy server)"
+)
+# What an imported policy must have (bench/policies/protocol.py); `needs_privileged` may be absent.
+REQUIRED_ATTRIBUTES = ("name", "needs_images")
+REQUIRED_METHODS = ("reset", "act")
+# Keyword arguments the harness passes to every factory; a query may not set them.
+HARNESS_ARGUMENTS = ("image_sizes", "control_mode")
+_DOTTED = r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*"
+_IMPORT_SPEC = re.compile(rf"(?P<module>{_DOTTED}):(?P<attr>{_DOTTED})(?:\?(?P<query>.*))?", re.S)
+
+
+class RandomPolicy:
+    """Uniform random actions in [-1, 1], seeded by the episode seed (a floor for tables).
+
+    With `needs_images=True` (spec `random:images`) it is handed rendered cameras at every query
+    like a pixel policy, which makes it the null policy of harness benchmarks.
+    """
+
+    name = "random"
+    needs_privileged = False
+
+    def __init__(self, chunk: int = 8, action_dim: int = 4, needs_images: bool = False) -> None:
+        self.chunk, self.action_dim, self.needs_images = chunk, action_dim, needs_images
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        if self.needs_images and not obs.images:
+            raise ValueError("random:images expects rendered cameras")
+        return self._rng.uniform(-1, 1, size=(self.chunk, self.action_dim)).astype(np.float32)
+
+
+def load_policy(spec: str, suite: Suite | None = None, device: str = "cpu") -> Policy:
+    """Builds the policy of `spec` (see the module docstring).
+
+    `suite` is needed by import specs only: their factory is handed the suite's camera sizes and
+    control mode. `device` is where a checkpoint runs (cpu, cuda or auto); the other forms
+    ignore it. Raises UserError naming the spec when it cannot be resolved.
+    """
+    if spec == "expert":
+        from bench.tasks.experts import ExpertPolicy
+
+        return ExpertPolicy()
+    if spec == "random":
+        return RandomPolicy()
+    if spec == "random:images":
+        return RandomPolicy(needs_images=True)
+    remote = parse_remote_spec(spec)
+    if remote is not None:  # connects; a failure is reported by prepare_policy or act
+        return open_remote(remote, suite)
+    imported = parse_import_spec(spec)
+    if imported is not None:
+        if suite is None:
+            raise ValueError(f"policy {spec!r}: an import spec needs the suite it is built for")
+        return imported.build(suite)
+    _check_checkpoint(spec)
+    from bench.policies.checkpoint import CheckpointPolicy
+
+    return CheckpointPolicy(Path(spec), device=device)
+
+
+def prepare_policy(spec: str, suite: Suite) -> Policy | None:
+    """Checks `spec` before an evaluation does any work (no run in the store, no progress bar,
+    no scene), so that a typo fails at once with the spec named.
+
+    Returns the built policy where checking meant building it (an import spec: its factory may
+    refuse its arguments, and its `weights_hash` enters the run's identity), else None: a
+    checkpoint is only checked for its files here, since loading it in the parent process would
+    be wasted when workers load their own.
+    """
+    if spec in BUILTIN_SPECS:
+        return None
+    if parse_remote_spec(spec) is not None:  # the server's metadata enters the run's identity
+        return connected(load_policy(spec, suite))
+    if parse_import_spec(spec) is not None:
+        return load_policy(spec, suite)
+    _check_checkpoint(spec)
+    return None
+
+
+def identity_needs_policy(spec: str) -> bool:
+    """Whether `policy_identity` needs the built policy: an import spec (its `weights_hash`) or a
+    policy server (its metadata)."""
+    return parse_remote_spec(spec) is not None or parse_import_spec(spec) is not None
+
+
+def _check_checkpoint(spec: str) -> None:
+    path = Path(spec)
+    if not (path / "config.json").is_file():
+        why = "no such directory" if not path.exists() else "no config.json in it"
+        raise UserError(f"policy {spec!r}: expected {SPEC_FORMS} ({why})")
+
+
+def policy_identity(spec: str, policy: object | None = None) -> str:
+    """What makes two policies the same, stored in the run config (so it enters the run id).
+
+    The name for built-in policies, a hash of the files of a checkpoint, and for an import spec
+    `import:` + the spec with its query sorted, followed by `#` + the object's `weights_hash`
+    where it has one; for a policy server its address without options, followed by `#` + what
+    its metadata says it serves (bench/policies/remote.py). An import spec and a policy server
+    therefore need the `policy` built from them.
+    """
+    if spec in BUILTIN_SPECS:
+        return spec
+    if parse_remote_spec(spec) is not None:
+        if policy is None:
+            raise ValueError(f"policy {spec!r}: the identity of a policy server needs its client")
+        return str(connected(policy).identity)
+    imported = parse_import_spec(spec)
+    if imported is not None:
+        if policy is None:
+            raise ValueError(f"policy {spec!r}: the identity of an import spec needs its policy")
+        digest = weights_hash(spec, policy)
+        return f"import:{imported.canonical}" + (f"#{digest}" if digest else "")
+    path = Path(spec)
+    h = hashlib.sha256()
+    for name in ("config.json", "model.safetensors"):
+        f = path / name
+        if f.is_file():
+            h.update(f.read_bytes())
+    return f"checkpoint:{h.hexdigest()[:16]}"
+
+
+def default_run_name(spec: str) -> str:
+    """A run name for `eval` without `--name`: a checkpoint's directory name, for an import
+    spec `module.factory` with its options (`example_policy.make_policy-speed=0.5`), for a
+    policy server its address (`ws-127.0.0.1_8000`); the name
+    becomes part of an output directory, so characters outside [\\w.=-] are replaced."""
+    remote = parse_remote_spec(spec)
+    if remote is not None:  # ws://127.0.0.1:8000 -> ws-127.0.0.1_8000
+        return re.sub(r"[^\w.=-]+", "_", remote.url.replace("://", "-", 1)).strip("_")
+    imported = parse_import_spec(spec)
+    if imported is None:
+        return Path(spec).name
+    options = "".join(f"-{k}={v}" for k, v in sorted(imported.options.items()))
+    return re.sub(r"[^\w.=-]+", "_", f"{imported.module}.{imported.attr}{options}")
+
+
+# -- policies by import path ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ImportSpec:
+    """A parsed `module.path:factory[?key=value&...]`.
+
+    Attributes:
+        text: the spec as written, for messages.
+        module: the dotted module path, imported with importlib.
+        attr: the factory's (dotted) name in the module.
+        options: the query's key=value pairs, passed to the factory as string keyword arguments.
+    """
+
+    text: str
+    module: str
+    attr: str
+    options: dict[str, str]
+
+    @property
+    def canonical(self) -> str:
+        """The spec with its options sorted: `?a=1&b=2` and `?b=2&a=1` are the same policy."""
+        query = urlencode(sorted(self.options.items()), safe="/:,")
+        return f"{self.module}:{self.attr}" + (f"?{query}" if query else "")
+
+    def fail(self, problem: str) -> UserError:
+        return UserError(f"policy {self.text!r}: {problem}")
+
+    def build(self, suite: Suite) -> Policy:
+        """Imports the factory, calls it with the harness's keyword arguments and the options,
+        and checks that the result implements the Policy protocol."""
+        factory = self.factory()
+        kwargs: dict[str, Any] = {**factory_arguments(suite), **self.options}
+        try:
+            policy = factory(**kwargs)
+        except UserError as err:
+            raise self.fail(str(err)) from None
+        except Exception as err:
+            names = ", ".join(kwargs)
+            raise self.fail(
+                f"{self.module}:{self.attr}({names}) raised {type(err).__name__}: {err}"
+            ) from err
+        self.check(policy)
+        return policy
+
+    def factory(self) -> Callable[..., Any]:
+        """The imported factory. The current directory is appended to sys.path first, so that a
+        module in the directory `perturbation-suite` runs from needs no PYTHONPATH (a console
+        script, unlike `python -m`, does not search it); appended, it never shadows a package."""
+        if os.getcwd() not in sys.path:
+            sys.path.append(os.getcwd())
+        try:
+            target: Any = importlib.import_module(self.module)
+        except ModuleNotFoundError as err:
+            if err.name and (self.module + ".").startswith(err.name + "."):
+                raise self.fail(
+                    f"no module named {err.name!r} (searched sys.path and the current directory)"
+                ) from None
+            raise self.fail(f"importing {self.module} failed: {err}") from err
+        except Exception as err:
+            raise self.fail(f"importing {self.module} raised {type(err).__name__}: {err}") from err
+        for part in self.attr.split("."):
+            if not hasattr(target, part):
+                owner = getattr(target, "__name__", type(target).__name__)
+                raise self.fail(f"{owner} has no attribute {part!r}")
+            target = getattr(target, part)
+        if not callable(target):
+            kind = type(target).__name__
+            raise self.fail(
+                f"{self.module}:{self.attr} is not callable (type {kind}); expected a factory "
+                "function or class"
+            )
+        return target
+
+    def check(self, policy: object) -> None:
+        """Refuses a result that lacks part of the Policy protocol, naming every missing part."""
+        missing = [a for a in REQUIRED_ATTRIBUTES if not hasattr(policy, a)]
+        missing += [m for m in REQUIRED_METHODS if not callable(getattr(policy, m, None))]
+        if missing:
+            raise self.fail(
+                f"{self.module}:{self.attr} returned a {type(policy).__name__} without "
+                f"{', '.join(missing)}; expected an object with name, needs_images, reset(task, "
+                "instruction, seed) and act(obs) (the Policy protocol, bench/policies/protocol.py)"
+            )
+
+
+def parse_import_spec(spec: str) -> ImportSpec | None:
+    """The import form of `spec`, or None when it is another form (a built-in name, an existing
+    directory, a path). Raises UserError for an import spec with a malformed query."""
+    if spec in BUILTIN_SPECS or Path(spec).is_dir():
+        return None
+    match = _IMPORT_SPEC.fullmatch(spec)
+    if match is None:
+        return None
+    options = _parse_query(spec, match["query"])
+    return ImportSpec(spec, match["module"], match["attr"], options)
+
+
+def _parse_query(spec: str, query: str | None) -> dict[str, str]:
+    """`key=value&key2=value2` (URL query syntax, %-escapes decoded) -> {key: value}."""
+    if query is None:
+        return {}
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=True)
+    except ValueError:
+        raise UserError(
+            f"policy {spec!r}: expected key=value pairs joined by & after '?' (got {query!r})"
+        ) from None
+    options: dict[str, str] = {}
+    for key, value in pairs:
+        if not key.isidentifier():
+            raise UserError(f"policy {spec!r}: option {key!r} is not a Python identifier")
+        if key in HARNESS_ARGUMENTS:
+            raise UserError(f"policy {spec!r}: option {key!r} is set by the harness from the suite")
+        if key in options:
+            raise UserError(f"policy {spec!r}: option {key!r} given twice")
+        options[key] = value
+    return options
+
+
+def factory_arguments(suite: Suite) -> dict[str, Any]:
+    """What the harness tells every factory about the suite: `image_sizes` ({camera: (H, W)} of
+    the two cameras) and `control_mode`. A factory is called once per process for the whole
+    suite, so where tasks use different control modes it gets the first task's (today the suite
+    schema allows only pd_ee_delta_pos)."""
+    sizes = {name: (cam.height, cam.width) for name, cam in suite.cameras.items()}
+    first_task = next(iter(suite.tasks.values()))
+    return {"image_sizes": sizes, "control_mode": first_task.control_mode}
+
+
+def weights_hash(spec: str, policy: object) -> str | None:
+    """The policy's `weights_hash` (an attribute, or a method called without arguments) as a
+    string, or None where it has none: it tells apart two runs of one spec whose weights differ."""
+    value = getattr(policy, "weights_hash", None)
+    if callable(value):
+        try:
+            value = value()
+        except Exception as err:
+            raise UserError(
+                f"policy {spec!r}: weights_hash() raised {type(err).__name__}: {err}"
+            ) from err
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise UserError(f"policy {spec!r}: weights_hash must be a non-empty string (got {value!r})")
+    return value

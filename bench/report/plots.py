@@ -1,0 +1,487 @@
+"""PNG figures of the ablation table, drawn to go into a paper and to be read at 100 % zoom.
+
+- `ablation_categories.png`: success per category (In-domain avg, each perturbation category,
+  Total) as small multiples side by side, runs as labelled rows, 95 % Wilson whiskers; with twenty
+  runs a dodged bar chart is unreadable, a dot plot with one row per run is not.
+- `ablation_levels.png`: success against perturbation level, one small panel per category, one
+  line per run (Wilson whiskers with few runs, a band for the default run with many).
+- `ablation_forest.png`: a forest plot of Δ In-domain avg and Δ Total vs the default run, with
+  the paired Newcombe interval, rows grouped by axis.
+
+Every figure is at most MAX_WIDTH_PX wide at DPI (save_figure enforces it), uses the same colour
+per axis and the same marker and line style per run, and keeps its legend outside the data.
+Rendered with matplotlib's Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: plots are files
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+if TYPE_CHECKING:
+    from bench.report.table import AblationTable
+
+DPI = 120
+MAX_WIDTH_PX = 2400  # readable on a laptop at 100 % zoom: 20 inches at DPI
+MAX_WIDTH_IN = 19.5  # figure widths stay below MAX_WIDTH_PX / DPI with a margin
+ROW_IN = 0.25  # height of one run row in the dot and forest plots
+FONTS = {
+    "font.size": 11,
+    "axes.titlesize": 12,
+    "axes.labelsize": 11,
+    "xtick.labelsize": 10,
+    "ytick.labelsize": 10,
+    "legend.fontsize": 10,
+    "figure.titlesize": 13,
+}
+MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+LINESTYLES = ("-", "--", ":", "-.")
+WHISKER_RUNS = 6  # up to this many runs the level lines carry their Wilson whiskers
+DEFAULT_COLOUR, REFERENCE_COLOUR = "black", "0.45"
+
+
+def save_figure(fig: plt.Figure, path: Path, max_width_px: int | None = None) -> Path:
+    """Writes a PNG atomically (temporary file, then rename) and closes the figure.
+
+    With `max_width_px`, a figure whose tight bounding box came out wider is saved again at a
+    proportionally lower dpi, so no figure of the table exceeds the readable width.
+    """
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
+    if max_width_px is not None:
+        from PIL import Image  # matplotlib's own dependency
+
+        with Image.open(tmp) as image:
+            width = image.width
+        if width > max_width_px:
+            fig.savefig(tmp, dpi=DPI * max_width_px / width * 0.995, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+@contextlib.contextmanager
+def _style() -> Iterator[None]:
+    """The figures' font sizes and grid, without touching the caller's matplotlib settings."""
+    with plt.rc_context({**FONTS, "axes.grid": True, "grid.alpha": 0.3, "grid.linewidth": 0.6}):
+        yield
+
+
+# -- shared layout -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunStyle:
+    """How one run is drawn in every figure."""
+
+    colour: Any
+    marker: str
+    linestyle: str
+
+
+def run_styles(table: AblationTable) -> dict[str, RunStyle]:
+    """Colour per axis (black for the default, grey for the references), marker and line style
+    per run inside its axis: the same run looks the same in every figure."""
+    palette = [c for i, c in enumerate(plt.get_cmap("tab10").colors) if i != 7]  # 7 is grey
+    colours: dict[str, Any] = {}
+    styles, seen = {}, {}
+    for run_id, axis in zip(table.runs["run_id"], table.runs["axis"], strict=True):
+        if axis not in colours:
+            special = {"default": DEFAULT_COLOUR, "reference": REFERENCE_COLOUR}
+            colours[axis] = special.get(axis, palette[len(colours) % len(palette)])
+        k = seen[axis] = seen.get(axis, -1) + 1
+        styles[run_id] = RunStyle(
+            colours[axis], MARKERS[k % len(MARKERS)], LINESTYLES[k % len(LINESTYLES)]
+        )
+    return styles
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of a dot or forest plot: an axis heading (run_id None) or a run."""
+
+    y: int
+    label: str
+    run_id: str | None
+    axis: str
+
+
+def grouped_rows(table: AblationTable, exclude: frozenset[str] = frozenset()) -> list[Row]:
+    """The table's runs top to bottom with a heading row before each axis, as in the table."""
+    from bench.report.table import run_label
+
+    rows: list[Row] = []
+    previous = None
+    for run_id, name, axis in zip(
+        table.runs["run_id"], table.runs["name"], table.runs["axis"], strict=True
+    ):
+        if run_id in exclude:
+            continue
+        if axis != previous:
+            rows.append(Row(len(rows), axis.replace("_", " "), None, axis))
+            previous = axis
+        rows.append(Row(len(rows), run_label(table, name), run_id, axis))
+    return rows
+
+
+def _row_guides(ax: plt.Axes, rows: list[Row]) -> None:
+    """A faint line along every run row and a separator above every axis heading, in each panel,
+    so a row can be followed across a wide figure."""
+    ax.grid(False, axis="y")
+    for row in rows:
+        if row.run_id is not None:
+            ax.axhline(row.y, color="0.92", linewidth=0.6, zorder=0)
+        elif row.y:
+            ax.axhline(row.y - 0.5, color="0.7", linewidth=0.8, zorder=1)
+
+
+def _label_rows(ax: plt.Axes, rows: list[Row]) -> None:
+    """Run names as y tick labels (indented), axis headings bold; the first row on top."""
+    ax.set_yticks(
+        [r.y for r in rows], [r.label if r.run_id is None else f"  {r.label}" for r in rows]
+    )
+    for tick, row in zip(ax.get_yticklabels(), rows, strict=True):
+        if row.run_id is None:
+            tick.set_fontweight("bold")
+    ax.set_ylim(len(rows) - 0.5, -0.5)
+    ax.tick_params(axis="y", length=0)
+
+
+def _label_width_in(rows: list[Row]) -> float:
+    """Room the y tick labels need (inches) at ytick.labelsize: about 0.6 em per character."""
+    chars = max((len(r.label) + 2 for r in rows), default=8)
+    return 0.6 * FONTS["ytick.labelsize"] / 72 * chars + 0.3
+
+
+def _rows_height_in(rows: list[Row]) -> float:
+    """Figure height of a row plot: the rows plus title, axis labels and a legend below."""
+    return ROW_IN * max(len(rows), 4) + 2.0
+
+
+def _space_panels(fig: plt.Figure) -> None:
+    """Room between side-by-side panels, so the last tick label of one ("100") and the first of
+    the next ("0") never touch."""
+    fig.get_layout_engine().set(wspace=0.06)
+
+
+def _percent(values: pd.Series) -> np.ndarray:
+    return 100 * values.to_numpy(dtype=float)
+
+
+def _whiskers(centre: Any, low: Any, high: Any) -> np.ndarray:
+    """[2, n] distances from the centre to the interval's ends, in percent; rounding can put an
+    end a hair past the centre (a rate of 0 with ci_low 0), which matplotlib refuses."""
+    centre, low, high = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (centre, low, high))
+    return np.clip(100 * np.vstack([centre - low, high - centre]), 0.0, None)
+
+
+def _message_figure(path: Path, title: str, message: str) -> Path:
+    """A small figure that says why there is nothing to plot (so every path always exists)."""
+    with _style():
+        fig, ax = plt.subplots(figsize=(8, 2.5))
+        ax.axis("off")
+        ax.text(0.5, 0.5, message, ha="center", va="center", wrap=True)
+        fig.suptitle(title)
+        return save_figure(fig, path, MAX_WIDTH_PX)
+
+
+# -- success per category ------------------------------------------------------------------------
+
+
+def _category_panels(table: AblationTable) -> list[tuple[str, str, str]]:
+    """(group, column, title) of the category figure's panels, in table order."""
+    panels = [("in_domain", "average", "In-domain avg")] if table.tasks else []
+    panels += [("perturbed", c, c) for c in table.categories]
+    return panels + ([("perturbed", "total", "Total")] if table.categories else [])
+
+
+def _reference_lines(ax: plt.Axes, table: AblationTable, panel: pd.DataFrame) -> None:
+    """Vertical lines at the default run's and the blind control's rate in one panel."""
+    rates = panel.set_index("run_id")["rate"]
+    lines = (
+        (table.default_run_id, DEFAULT_COLOUR, ":"),
+        (table.blind_run_id, REFERENCE_COLOUR, "--"),
+    )
+    for run_id, colour, style in lines:
+        if run_id is not None and run_id in rates and not np.isnan(rates[run_id]):
+            ax.axvline(100 * rates[run_id], color=colour, linestyle=style, linewidth=1.2, zorder=1)
+
+
+def _dot_panel(
+    ax: plt.Axes, table: AblationTable, panel: pd.DataFrame, rows: list[Row], styles: dict
+) -> None:
+    """One category: a point with its Wilson whisker per run row."""
+    by_run = panel.set_index("run_id")
+    for row in rows:
+        if row.run_id is None or row.run_id not in by_run.index:
+            continue
+        cell = by_run.loc[row.run_id]
+        if cell["n_valid"] == 0:
+            continue
+        err = _whiskers(cell["rate"], cell["ci_low"], cell["ci_high"])
+        style = styles[row.run_id]
+        ax.errorbar(
+            [100 * cell["rate"]],
+            [row.y],
+            xerr=err,
+            fmt=style.marker,
+            color=style.colour,
+            markersize=5,
+            elinewidth=1.2,
+            capsize=2,
+            zorder=3,
+        )
+    _reference_lines(ax, table, panel)
+    ax.set_xlim(-3, 103)
+    ax.set_xticks([0, 50, 100])
+    ax.set_xticks([25, 75], minor=True)
+    ax.grid(True, axis="x", which="both")
+
+
+def _reference_legend(fig: plt.Figure, table: AblationTable, extra: list[Line2D]) -> None:
+    """The legend below the panels: what the reference lines and whiskers are."""
+    handles = list(extra)
+    if table.default_run_id is not None:
+        handles.append(Line2D([], [], color=DEFAULT_COLOUR, linestyle=":", label="default run"))
+    if table.blind_run_id is not None:
+        handles.append(
+            Line2D([], [], color=REFERENCE_COLOUR, linestyle="--", label="blind control")
+        )
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False)
+
+
+def plot_categories(table: AblationTable, path: Path) -> Path:
+    """Small multiples, one panel per category (In-domain avg, categories, Total) side by side:
+    each run a labelled row with its success and 95 % Wilson whisker."""
+    panels = _category_panels(table)
+    if not panels:
+        return _message_figure(path, "Success per category", "no episodes to plot")
+    rows, styles = grouped_rows(table), run_styles(table)
+    label_in = _label_width_in(rows)
+    panel_in = min(2.0, (MAX_WIDTH_IN - label_in) / len(panels))
+    with _style():
+        fig, axes = plt.subplots(
+            1,
+            len(panels),
+            sharey=True,
+            squeeze=False,
+            layout="constrained",
+            figsize=(label_in + panel_in * len(panels), _rows_height_in(rows)),
+        )
+        for ax, (group, column, title) in zip(axes[0], panels, strict=True):
+            cells = table.cells[(table.cells["group"] == group) & (table.cells["column"] == column)]
+            _dot_panel(ax, table, cells, rows, styles)
+            _row_guides(ax, rows)
+            ax.set_title(title)
+        _label_rows(axes[0][0], rows)
+        _space_panels(fig)
+        # An axes label, not fig.supxlabel: constrained layout stacks the legend below it.
+        axes[0][len(panels) // 2].set_xlabel("success (%)")
+        whisker = Line2D([], [], color="0.3", marker="o", label="success, 95 % Wilson interval")
+        _reference_legend(fig, table, [whisker])
+        fig.suptitle(f"Success per perturbation category (suite {table.suite_hash})")
+        return save_figure(fig, path, MAX_WIDTH_PX)
+
+
+# -- success against level -----------------------------------------------------------------------
+
+
+def _level_lines(
+    ax: plt.Axes, table: AblationTable, sub: pd.DataFrame, styles: dict, whiskers: bool
+) -> None:
+    """One category panel: a line per run over the levels (whiskers, or the default's band)."""
+    from bench.report.table import run_label
+
+    runs = list(zip(table.runs["run_id"], table.runs["name"], strict=True))
+    for k, (run_id, name) in enumerate(runs):
+        run = sub[(sub["run_id"] == run_id) & (sub["n_valid"] > 0)].sort_values("level")
+        if run.empty:
+            continue
+        style, is_default = styles[run_id], run_id == table.default_run_id
+        x, y = run["level"].to_numpy(dtype=float), _percent(run["rate"])
+        line = {
+            "color": style.colour,
+            "marker": style.marker,
+            "linestyle": style.linestyle,
+            "linewidth": 2.2 if is_default else 1.3,
+            "markersize": 4.5,
+            "zorder": 4 if is_default else 3,
+            "label": run_label(table, name),
+        }
+        if whiskers:
+            dodge = (k - (len(runs) - 1) / 2) * 0.04
+            err = _whiskers(run["rate"], run["ci_low"], run["ci_high"])
+            ax.errorbar(x + dodge, y, yerr=err, capsize=2, elinewidth=0.9, **line)
+            continue
+        ax.plot(x, y, **line)
+        if is_default:
+            ax.fill_between(
+                x,
+                _percent(run["ci_low"]),
+                _percent(run["ci_high"]),
+                color=style.colour,
+                alpha=0.12,
+                linewidth=0,
+                zorder=2,
+            )
+
+
+def _run_legend(fig: plt.Figure, axes: np.ndarray) -> None:
+    """One legend right of the panels with every run once, in table order."""
+    legend: dict[str, Any] = {}  # label -> handle over every panel: a run may miss one category
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(label, handle)
+    if legend:
+        ncol = 1 if len(legend) <= 24 else 2
+        fig.legend(list(legend.values()), list(legend), loc="outside right upper", ncol=ncol)
+
+
+def plot_levels(table: AblationTable, path: Path) -> Path:
+    """One small panel per category: success against perturbation level, one line per run."""
+    if not table.categories or table.levels.empty:
+        return _message_figure(path, "Success against level", "no perturbed episodes to plot")
+    categories, styles = table.categories, run_styles(table)
+    cols = min(4, len(categories))
+    rows = -(-len(categories) // cols)
+    whiskers = len(table.runs) <= WHISKER_RUNS
+    legend_in = 2.6 if len(table.runs) <= 24 else 5.0
+    width = min(MAX_WIDTH_IN, 3.4 * cols + legend_in)
+    height = max(3.3 * rows + 1.0, 0.24 * min(len(table.runs), 24) + 1.5)
+    levels = sorted(set(table.levels["level"]))
+    with _style():
+        fig, axes = plt.subplots(
+            rows,
+            cols,
+            figsize=(width, height),
+            squeeze=False,
+            sharex=True,
+            sharey=True,
+            layout="constrained",
+        )
+        for ax, category in zip(axes.flat, categories, strict=False):
+            sub = table.levels[table.levels["category"] == category]
+            _level_lines(ax, table, sub, styles, whiskers)
+            ax.set_title(category)
+            ax.set_ylim(-3, 103)
+            ax.set_xticks(levels)
+        for ax in axes.flat[len(categories) :]:
+            ax.axis("off")
+        for col in range(cols):  # tick labels under the lowest panel of every column
+            lowest = (len(categories) - 1 - col) // cols
+            axes[lowest][col].xaxis.set_tick_params(labelbottom=True)
+        fig.supxlabel("perturbation level")
+        fig.supylabel("success under perturbation (%)")
+        _run_legend(fig, axes)
+        what = (
+            "95 % Wilson whiskers" if whiskers else "band: the default run's 95 % Wilson interval"
+        )
+        fig.suptitle(f"Success against perturbation level ({what})")
+        return save_figure(fig, path, MAX_WIDTH_PX)
+
+
+# -- forest plot of the paired differences -------------------------------------------------------
+
+
+FOREST_PANELS = (("in_domain", "average", "Δ In-domain avg"), ("perturbed", "total", "Δ Total"))
+
+
+def _forest_limits(deltas: pd.DataFrame) -> tuple[float, float]:
+    """Shared x limits (percentage points): every interval and 0, padded, on a 10 pp grid, so the
+    two panels compare on one scale without empty space on one side."""
+    low = 100 * np.nanmin(np.append(deltas["delta_ci_low"].to_numpy(dtype=float), 0.0))
+    high = 100 * np.nanmax(np.append(deltas["delta_ci_high"].to_numpy(dtype=float), 0.0))
+    return float(10 * np.floor((low - 3) / 10)), float(10 * np.ceil((high + 3) / 10))
+
+
+def _forest_panel(ax: plt.Axes, deltas: pd.DataFrame, rows: list[Row], styles: dict) -> None:
+    """One column: each run's Δ vs the default with its Newcombe whisker; filled when p < 0.05."""
+    by_run = deltas.set_index("run_id")
+    for row in rows:
+        if row.run_id is None or row.run_id not in by_run.index:
+            continue
+        d = by_run.loc[row.run_id]
+        if not d["n_pairs"]:
+            continue
+        style = styles[row.run_id]
+        err = _whiskers(d["delta"], d["delta_ci_low"], d["delta_ci_high"])
+        face = style.colour if d["significant"] else "white"
+        ax.errorbar(
+            [100 * d["delta"]],
+            [row.y],
+            xerr=err,
+            fmt=style.marker,
+            color=style.colour,
+            markersize=6,
+            markerfacecolor=face,
+            elinewidth=1.4,
+            capsize=2.5,
+            zorder=3,
+        )
+    ax.axvline(0, color="black", linewidth=1.0, zorder=2)
+    ax.grid(True, axis="x")
+
+
+def plot_forest(table: AblationTable, path: Path) -> Path:
+    """Forest plot: Δ In-domain avg and Δ Total vs the default run per run (paired Newcombe 95 %
+    interval), two panels side by side, rows grouped by axis, a vertical line at 0."""
+    title = "Paired difference vs the default run"
+    if table.default_run_id is None or table.deltas.empty:
+        return _message_figure(path, title, "no run named 'default': no paired differences")
+    rows = grouped_rows(table, exclude=frozenset({table.default_run_id}))
+    styles = run_styles(table)
+    panels = [p for p in FOREST_PANELS if p[1] in table.columns(p[0])]
+    d = table.deltas
+    shown = d[(d["n_pairs"] > 0) & d["column"].isin([p[1] for p in panels])]
+    limits = _forest_limits(shown[shown["group"].isin([p[0] for p in panels])])
+    label_in = _label_width_in(rows)
+    with _style():
+        fig, axes = plt.subplots(
+            1,
+            len(panels),
+            sharey=True,
+            sharex=True,
+            squeeze=False,
+            layout="constrained",
+            figsize=(min(MAX_WIDTH_IN, label_in + 4.8 * len(panels)), _rows_height_in(rows)),
+        )
+        for ax, (group, column, label) in zip(axes[0], panels, strict=True):
+            sub = table.deltas[
+                (table.deltas["group"] == group) & (table.deltas["column"] == column)
+            ]
+            _forest_panel(ax, sub, rows, styles)
+            _row_guides(ax, rows)
+            ax.set_title(label)
+            ax.set_xlabel("Δ success vs default (pp), matched episodes")
+        axes[0][0].set_xlim(*limits)
+        _label_rows(axes[0][0], rows)
+        _space_panels(fig)
+        handles = [
+            Line2D([], [], color="0.3", marker="o", linestyle="-", label="Newcombe 95 % interval"),
+            Line2D([], [], color="0.3", marker="o", linestyle="", label="McNemar p < 0.05"),
+            Line2D(
+                [],
+                [],
+                color="0.3",
+                marker="o",
+                linestyle="",
+                markerfacecolor="white",
+                label="p ≥ 0.05",
+            ),
+        ]
+        fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
+        fig.suptitle(f"{title} (suite {table.suite_hash})")
+        return save_figure(fig, path, MAX_WIDTH_PX)
