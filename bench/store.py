@@ -16,13 +16,11 @@ Conventions the report relies on:
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
 import random
 import sqlite3
-import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -33,15 +31,15 @@ from typing import Any, TypeVar
 
 import pandas as pd
 
-import bench
 from bench.core.errors import UserError
-from bench.core.paths import REPO
+from bench.core.files import atomic_write_json, canonical_json
+from bench.core.versions import checkout_version
+from bench.core.vocabulary import IN_DOMAIN
 
 DB_NAME = "store.sqlite"
 SCHEMA_VERSION = 1  # PRAGMA user_version of a store this code writes
 ARMS = ("perturbed", "clean")
 RUN_STATUSES = ("created", "running", "done", "failed", "interrupted")
-IN_DOMAIN = "in_domain"
 
 BUSY_TIMEOUT_S = 10.0  # sqlite waits this long for a lock before raising "database is locked"
 WRITE_RETRIES = 8  # further attempts after a lock timeout, with jittered exponential backoff
@@ -157,10 +155,10 @@ def now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
-def canonical_json(config: dict[str, Any]) -> str:
-    """The config as JSON with sorted keys and no whitespace, so equal configs hash equally."""
+def run_config_json(config: dict[str, Any]) -> str:
+    """The run config as canonical JSON; a UserError when it is not plain JSON data."""
     try:
-        return json.dumps(config, sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return canonical_json(config, allow_nan=False)
     except (TypeError, ValueError) as err:
         raise UserError(
             f"run config must be plain JSON data (dict/list/str/number): {err}"
@@ -169,35 +167,12 @@ def canonical_json(config: dict[str, Any]) -> str:
 
 def config_hash(config: dict[str, Any]) -> str:
     """sha256 of the canonical JSON of a run config."""
-    return hashlib.sha256(canonical_json(config).encode()).hexdigest()
+    return hashlib.sha256(run_config_json(config).encode()).hexdigest()
 
 
 def make_run_id(cfg_hash: str, suite_hash: str) -> str:
     """Deterministic run id: the same config on the same suite is always the same run."""
     return hashlib.sha256(f"{cfg_hash}:{suite_hash}".encode()).hexdigest()[:16]
-
-
-@functools.lru_cache(maxsize=1)
-def code_version() -> str:
-    """`git describe --always --dirty --tags` of the checkout, else the package version."""
-    repo = REPO
-    if (repo / ".git").exists():
-        try:
-            out = subprocess.run(
-                ["git", "-C", str(repo), "describe", "--always", "--dirty", "--tags"],
-                capture_output=True,
-                text=True,
-                timeout=10,
-                check=True,
-            )
-            if out.stdout.strip():
-                return out.stdout.strip()
-        except (OSError, subprocess.SubprocessError):
-            pass  # no git binary or not a usable repository: fall back to the version
-    return bench.__version__
-
-
-_current_code_version = code_version  # ensure_run's argument of the same name shadows it
 
 
 def _is_lock_error(err: sqlite3.OperationalError) -> bool:
@@ -322,10 +297,10 @@ class Store:
             raise UserError("run name must be a non-empty string")
         if not suite_hash:
             raise UserError(f"run {name!r}: suite_hash must be a non-empty string")
-        cfg_json = canonical_json(config)
+        cfg_json = run_config_json(config)
         cfg_hash = hashlib.sha256(cfg_json.encode()).hexdigest()
         run_id = make_run_id(cfg_hash, suite_hash)
-        version = code_version if code_version is not None else _current_code_version()
+        version = code_version if code_version is not None else checkout_version()
         stamp = now_iso()
         row = (
             run_id,
@@ -537,11 +512,7 @@ def write_eval_info(store: Store, run_id: str, path: str | os.PathLike[str]) -> 
     the 95 % Wilson interval of success_rate.
     """
     content = eval_info(store, run_id)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)  # readers never see a half-written file
+    path = atomic_write_json(path, content, indent=2, allow_nan=False)
     return content
 
 
@@ -550,10 +521,8 @@ __all__ = [
     "DB_NAME",
     "EPISODE_FIELDS",
     "EpisodeRecord",
-    "IN_DOMAIN",
     "RUN_STATUSES",
     "Store",
-    "code_version",
     "eval_info",
     "write_eval_info",
     "config_hash",

@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 
 from bench.core.schema import Checker, join, read_yaml
+from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, VIEWS
 from bench.tasks import TaskAdapter, get_adapter, import_adapter, register, registered_tasks
 
-CATEGORIES = ("camera", "robot", "language", "light", "background", "noise", "layout")
-IN_DOMAIN = "in_domain"
 CONTROL_MODES = ("pd_ee_delta_pos",)
 LANGUAGE_STYLES = ("synonym", "reordered", "verbose", "indirect", "terse")
 NOISE_KINDS = ("gaussian_noise", "gaussian_blur", "motion_blur", "fog", "jpeg")
@@ -400,7 +399,7 @@ def suite_hash(raw: Any) -> str:
 
 
 def _parse_cameras(c: Checker, raw: Any) -> dict[str, CameraSpec]:
-    cams = c.mapping(raw, "cameras", required=("third_person", "wrist"))
+    cams = c.mapping(raw, "cameras", required=VIEWS)
     out = {}
     for name, spec in cams.items():
         m = c.mapping(spec, f"cameras.{name}", required=("width", "height"))

@@ -7,18 +7,23 @@ import re
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from bench.core.vocabulary import (
+    ACTION_CONDITIONINGS,
+    ARCHITECTURES,
+    CHUNK,
+    FUTURE_TARGETS,
+    INTERFACES,
+    STATE_LOSSES,
+    STEMS,
+    VIEWS,
+)
+
 GRID_ROWS = 8  # latent token rows per view (the report's 8 x 16 layout for two views)
 GRID_COLS_PER_VIEW = 8
-NUM_VIEWS = 2  # (third_person, wrist), side by side
+NUM_VIEWS = len(VIEWS)  # (third_person, wrist), side by side
 TOKENS_PER_TIME = GRID_ROWS * GRID_COLS_PER_VIEW * NUM_VIEWS  # 128 = teacher positions P
 NUM_LATENT_TIMES = 3  # current (s0), h=1 (s1..s4), h=2 (s5..s8)
 
-INTERFACES = ("arps", "jepa_dense", "fast_wam")
-STEMS = ("conv", "dct")
-ARCHITECTURES = ("arps", "conv_bc")
-ACTION_CONDITIONINGS = ("global", "tokens")
-FUTURE_TARGETS = {"both": (1, 2), "near": (1,), "present": (0,)}
-STATE_LOSSES = ("both", "abs", "delta", "none")
 POSITIVE_INT_FIELDS = (
     "width", "head_dim", "video_layers", "latent_dim", "dct_keep", "num_state_tokens",
     "state_width", "predictor_blocks", "head_width", "action_width", "action_layers", "chunk",
@@ -117,7 +122,7 @@ class PolicyConfig:
     """Hidden width of the action expert."""
     action_layers: int = 4
     """Blocks of the action expert."""
-    chunk: int = 32
+    chunk: int = CHUNK
     """Actions per predicted chunk."""
     action_dim: int = 4
     """A, the action width (pd_ee_delta_pos: dx, dy, dz, gripper)."""

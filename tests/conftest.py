@@ -35,7 +35,7 @@ def env_pool(quick_suite):
 @pytest.fixture(scope="session")
 def quick_dataset(tmp_path_factory):
     """A tiny real dataset: 3 expert demos per quick-suite task, rendered at 64 px."""
-    from bench.data.demos import collect
+    from bench.data.collect import collect
 
     out = tmp_path_factory.mktemp("quick_data")
     collect(ROOT / "suites" / "quick.yaml", 3, out, workers=1, progress=False)

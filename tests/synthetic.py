@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 INSTRUCTIONS = ("push the red cube to the goal region", "pull the red cube back to the goal region")
-NORMALIZATION = {  # the statistics bench.data.demos.write_meta records, in config.json's layout
+NORMALIZATION = {  # the statistics bench.data.collect.write_meta records, in config.json's layout
     "action_low": [-1.0, -1.0, -1.0, -0.5],
     "action_high": [1.0, 1.0, 1.0, 0.5],
     "proprio_mean": [0.1 * i for i in range(18)],
@@ -82,7 +82,7 @@ class SyntheticWindows:
 
 def write_synthetic_dataset(out: Path, episodes: int = 3, steps: int = 20, size: int = 32) -> Path:
     """Writes episodes in the on-disk demonstration format of docs/interfaces.md (one HDF5 file
-    per episode plus meta.json), so the real `bench.data.demos.WindowDataset` can read them."""
+    per episode plus meta.json), so the real `bench.data.windows.WindowDataset` can read them."""
     import json
 
     import h5py

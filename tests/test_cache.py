@@ -13,7 +13,9 @@ from synthetic_episodes import write_dataset
 
 import bench.teachers.cache as cache_module
 from bench.core.errors import UserError
-from bench.data.demos import WindowDataset, episode_files, episode_key, split_files
+from bench.data.episodes import episode_files, episode_key
+from bench.data.splits import split_files
+from bench.data.windows import WindowDataset
 from bench.teachers import TeacherCache, build_cache, cache_dir, train_teacher
 from bench.teachers.episodes import read_views
 from bench.teachers.fields import episode_field

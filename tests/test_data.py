@@ -13,24 +13,20 @@ import h5py
 import numpy as np
 import pytest
 
-from bench.data.demos import (
-    WindowDataset,
-    collect,
-    episode_files,
-    load_meta,
-    read_episode,
-    split_files,
-)
+from bench.data.collect import collect
+from bench.data.episodes import episode_files, load_meta, read_episode
+from bench.data.splits import split_files
 from bench.data.timeline import sample_indices
+from bench.data.windows import WindowDataset
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("task", ["PickCube-v1", "PushCube-v1", "PullCube-v1", "StackCube-v1"])
 def test_expert_succeeds_in_domain(full_suite, task) -> None:
+    from bench.policies.expert import ExpertPolicy
     from bench.sim.env import SuiteEnv
     from bench.sim.rollout import run_episode
-    from bench.tasks.experts import ExpertPolicy
 
     env = SuiteEnv(full_suite, task)
     try:
@@ -65,7 +61,8 @@ def test_episode_round_trip(quick_dataset, quick_suite) -> None:
 def test_recorded_actions_replay_the_demo(quick_dataset, env_pool, quick_suite) -> None:
     """The recorded frames and actions are consistent with the simulator: replaying the actions
     from the recorded seed reproduces the recorded proprio."""
-    from bench.suite import IN_DOMAIN, Variant
+    from bench.core.vocabulary import IN_DOMAIN
+    from bench.suite import Variant
 
     path = episode_files(quick_dataset)[0]
     ep = read_episode(path, images=False)

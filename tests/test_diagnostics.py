@@ -9,16 +9,11 @@ import pandas as pd
 import pytest
 from synthetic_episodes import write_dataset
 
-from bench.analysis.diagnostics import (
-    CHUNK,
-    TOP_M,
-    diagnose,
-    draw_samples,
-    published,
-    split_episodes,
-)
+from bench.analysis.diagnostics import TOP_M, diagnose, draw_samples, published
 from bench.core.errors import UserError
-from bench.data.demos import episode_files, episode_key
+from bench.core.vocabulary import CHUNK
+from bench.data.episodes import episode_files, episode_key
+from bench.data.splits import split_episodes
 from bench.teachers.episodes import read_actions
 
 

@@ -38,12 +38,12 @@ from bench.inspection.recorder import (
     workspace_box,
     workspace_eye,
 )
+from bench.policies.expert import ExpertPolicy
 from bench.policies.specs import RandomPolicy
 from bench.sim.env import SuiteEnv
 from bench.store import EpisodeRecord, Store
 from bench.suite import load_suite
 from bench.tasks import DEFAULT_WORKSPACE
-from bench.tasks.experts import ExpertPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK, LIMIT = "PushCube-v1", 16

@@ -20,8 +20,9 @@ from typing import Any
 from tqdm import tqdm
 
 from bench.core.errors import ConfigError
+from bench.core.files import canonical_json
 from bench.orchestrate.grid import SWITCHES
-from bench.orchestrate.jobs import Job, canonical
+from bench.orchestrate.jobs import Job
 from bench.orchestrate.runners import HarnessBackend
 
 GRID = """
@@ -90,7 +91,9 @@ class FakeBackend(HarnessBackend):
             if key not in SWITCHES and key != "seed":
                 raise ConfigError("train config", key, "a known training switch")
         resolved = {"profile": profile, **config}
-        return resolved, hashlib.sha256(canonical(resolved).encode()).hexdigest()[:16]
+        return resolved, hashlib.sha256(canonical_json(resolved, default=str).encode()).hexdigest()[
+            :16
+        ]
 
     def run(self, job: Job) -> dict[str, Any]:
         self._note(f"start {job.slot}")

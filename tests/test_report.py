@@ -16,9 +16,10 @@ from scipy.stats import binomtest
 from bench.cli import main
 from bench.core import stats
 from bench.core.errors import UserError
+from bench.core.vocabulary import CATEGORIES
+from bench.report.output import make_table, write_table
 from bench.report.plots import MAX_WIDTH_PX
-from bench.report.reference import CATEGORIES
-from bench.report.table import build_table, make_table, write_table
+from bench.report.table import build_table
 from bench.store import EpisodeRecord, Store
 
 SUITE = "suite-a"

@@ -13,7 +13,7 @@ from synthetic import write_synthetic_dataset
 
 from bench.analysis.sensitivity import derangement, draw_windows, measure
 from bench.cli import main
-from bench.data.demos import WindowDataset
+from bench.data.windows import WindowDataset
 from bench.training.trainer import resolve_config, train
 
 SMALL = {

@@ -9,12 +9,12 @@ import pandas as pd
 import pytest
 
 from bench.core.errors import UserError
+from bench.core.versions import checkout_version
 from bench.store import (
     DB_NAME,
     SCHEMA_VERSION,
     EpisodeRecord,
     Store,
-    code_version,
     config_hash,
     write_eval_info,
 )
@@ -98,12 +98,12 @@ def test_run_id_is_deterministic_and_rerun_keeps_status(store):
     assert runs.loc[first, "name"] == "teacher_none_v2"  # the latest name wins
     assert runs.loc[first, "config_hash"] == config_hash(config)
     assert json.loads(runs.loc[first, "config_json"]) == config
-    assert runs.loc[first, "code_version"] == code_version()
+    assert runs.loc[first, "code_version"] == checkout_version()
     assert pd.isna(runs.loc[other_config, "suite_path"])
 
 
 def test_code_version_is_a_git_or_package_version():
-    version = code_version()
+    version = checkout_version()
     assert isinstance(version, str) and version
 
 

@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from bench.core.errors import ConfigError
-from bench.suite import CATEGORIES, load_suite
+from bench.core.vocabulary import CATEGORIES
+from bench.suite import load_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "suites" / "quick.yaml"

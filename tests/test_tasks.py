@@ -251,10 +251,11 @@ def check_layout(env, variant) -> None:
 
 @pytest.mark.parametrize("task", NEW_TASKS)
 def test_new_task_expert_succeeds_in_domain(plus8_small, task) -> None:
+    from bench.core.vocabulary import IN_DOMAIN
+    from bench.policies.expert import ExpertPolicy
     from bench.sim.env import SuiteEnv
     from bench.sim.rollout import run_episode
-    from bench.suite import IN_DOMAIN, Variant
-    from bench.tasks.experts import ExpertPolicy
+    from bench.suite import Variant
 
     env = SuiteEnv(plus8_small, task)
     try:

@@ -244,7 +244,7 @@ def test_cli_refuses_a_bad_switch_with_exit_2_and_lists_keys_in_help(capsys) -> 
 
 
 def test_train_reads_a_dataset_directory_end_to_end(tmp_path: Path) -> None:
-    from bench.data.demos import WindowDataset
+    from bench.data.windows import WindowDataset
     from bench.training.trainer import measure_throughput
 
     data = write_synthetic_dataset(tmp_path / "data")

@@ -22,7 +22,14 @@ from typing import Any
 
 import pandas as pd
 
+from bench.analysis import invariance, neighbours, noise, output
+from bench.analysis.invariance import scene_variants
+from bench.analysis.neighbours import draw_samples
+from bench.analysis.states import encode, state_rms
 from bench.core.errors import UserError
+from bench.policies.checkpoint import CheckpointPolicy
+from bench.sim.env import EnvPool
+from bench.suite import load_suite
 
 ANALYSES = ("neighbours", "invariance", "noise")
 DOSES = (0.0, 0.25, 0.5, 1.0)
@@ -82,17 +89,11 @@ class AnalyzeArgs:
 
 def analyze(args: AnalyzeArgs) -> pd.DataFrame:
     """Runs the chosen analyses for every checkpoint; returns the tidy table and writes it."""
-    from bench.analysis import neighbours, output
-    from bench.analysis.states import state_rms
-    from bench.policies.checkpoint import CheckpointPolicy
-    from bench.suite import load_suite
 
     args.validate()
     simulated = {"invariance", "noise"} & set(args.analyses)
     suite = load_suite(args.suite) if simulated else None  # a bad suite fails before any work
     if suite is not None and "invariance" in args.analyses:
-        from bench.analysis.invariance import scene_variants
-
         scene_variants(suite, args.scenes)
     policies = {Path(p).name: CheckpointPolicy(p) for p in args.policies}
     header = [f"- policies: {', '.join(f'`{n}` ({p.path})' for n, p in policies.items())}"]
@@ -117,8 +118,6 @@ def analyze(args: AnalyzeArgs) -> pd.DataFrame:
 
 def _sample_states(args: AnalyzeArgs, policies: dict, header: list[str]) -> tuple[Any, dict]:
     """The neighbour samples of the dataset and every policy's states on them."""
-    from bench.analysis.neighbours import draw_samples
-    from bench.analysis.states import encode
 
     samples = draw_samples(args.data, args.samples)
     header.append(
@@ -148,8 +147,6 @@ def _simulated(
     header: list[str],
 ) -> tuple[list[dict], pd.DataFrame | None]:
     """The analyses that need the simulator, on one pool of scenes."""
-    from bench.analysis import invariance, noise
-    from bench.sim.env import EnvPool
 
     header.append(f"- suite: `{suite.path}` (hash {suite.raw_hash})")
     pool = args.pool or EnvPool(suite)
@@ -179,7 +176,6 @@ def _simulated(
 def _write(
     args: AnalyzeArgs, df: pd.DataFrame, episodes: pd.DataFrame | None, header: list[str]
 ) -> None:
-    from bench.analysis import output
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

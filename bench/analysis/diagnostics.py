@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import functools
 import sys
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,40 +32,17 @@ import pandas as pd
 
 from bench.analysis.ridge import ACTION_GRID, FEATURE_GRID, probe
 from bench.core.errors import UserError
-from bench.data.demos import episode_key
+from bench.core.vocabulary import CHUNK
+from bench.data.episodes import episode_key
+from bench.data.splits import evenly_spaced, split_episodes
+from bench.report.reference import REFERENCE_PATH, TEACHER_ALIASES
 from bench.teachers.cache import TeacherCache, build_cache
 from bench.teachers.episodes import list_episodes, read_actions
 
-CHUNK = 32
 SAMPLES = 2048
-SPLIT = (0.6, 0.2, 0.2)
 TOP_M = tuple(2**k for k in range(8))  # 1 .. 128
 INCREMENT_INPUTS = ("T_t", "T_t + dT_h1", "T_t + dT_h1 + dT_h2")
 NONE_FIELD = "pixels"
-
-
-def split_episodes(keys: list[str], seed: int = 0) -> dict[str, str]:
-    """Episode key -> "train" / "val" / "test", 60/20/20 by episode, every task spread over the
-    splits (each task's episodes are shuffled and interleaved by their rank before the cut)."""
-    if len(keys) < 3:
-        raise UserError(
-            f"the diagnostics need >= 3 episodes for a 60/20/20 split, found {len(keys)}"
-        )
-    by_task: dict[str, list[str]] = {}
-    for key in sorted(keys):
-        by_task.setdefault(key.split("/")[0], []).append(key)
-    ranked = []
-    for task, members in by_task.items():
-        rng = np.random.default_rng([seed, zlib.crc32(task.encode())])
-        for i, key in enumerate(rng.permutation(members)):
-            ranked.append(((i + 0.5) / len(members), task, str(key)))
-    order = [key for *_, key in sorted(ranked)]
-    n_val = n_test = max(1, round(SPLIT[1] * len(order)))
-    n_train = len(order) - n_val - n_test
-    return {
-        k: "train" if i < n_train else "val" if i < n_train + n_val else "test"
-        for i, k in enumerate(order)
-    }
 
 
 @dataclass
@@ -93,7 +69,7 @@ class Samples:
 
 def action_chunk(actions: np.ndarray, t: int) -> np.ndarray:
     """Actions t..t+31 flattened; past the episode's end the last action is repeated, as in the
-    training windows (`bench.data.demos.WindowDataset`)."""
+    training windows (`bench.data.windows.WindowDataset`)."""
     chunk = actions[t : t + CHUNK]
     if len(chunk) < CHUNK:
         chunk = np.concatenate([chunk, np.repeat(chunk[-1:], CHUNK - len(chunk), axis=0)])
@@ -111,8 +87,7 @@ def draw_samples(data_dir: Path, count: int = SAMPLES, seed: int = 0) -> Samples
         pairs += [(key, t) for t in range(len(actions[key]))]
     if not pairs:
         raise UserError(f"{data_dir}: the episodes have no actions")
-    pick = np.unique(np.linspace(0, len(pairs) - 1, min(count, len(pairs))).round().astype(int))
-    chosen = [pairs[i] for i in pick]
+    chosen = evenly_spaced(pairs, count)
     return Samples(
         keys=[k for k, _ in chosen],
         times=np.array([t for _, t in chosen]),
@@ -234,8 +209,6 @@ def _published_diagnostics() -> dict:
     """The `diagnostics` section of the report's figures ({} when the file is absent)."""
     import yaml
 
-    from bench.report.reference import REFERENCE_PATH
-
     if not REFERENCE_PATH.is_file():
         return {}
     return (yaml.safe_load(REFERENCE_PATH.read_text()) or {}).get("diagnostics", {})
@@ -243,7 +216,6 @@ def _published_diagnostics() -> dict:
 
 def published(teacher: str, probe_name: str, inputs: str, m: int | None) -> float | None:
     """The report's figure for the teacher this one is or stands in for, where it has one."""
-    from bench.report.reference import TEACHER_ALIASES
 
     table = _published_diagnostics()
     alias = TEACHER_ALIASES.get(teacher)

@@ -35,13 +35,16 @@ import pandas as pd
 from bench.analysis.output import row
 from bench.analysis.states import encode
 from bench.core.errors import UserError
+from bench.core.vocabulary import APPEARANCE_CATEGORIES
 from bench.policies.checkpoint import CheckpointPolicy
+from bench.policies.expert import ExpertPolicy
+from bench.policies.specs import policy_identity
 from bench.sim.env import EnvPool, SuiteEnv
 from bench.sim.perturb.noise import corrupt
+from bench.store import DB_NAME, Store
 from bench.suite import NOISE_KINDS, Suite, Variant, stable_seed
 
-SCENE_CATEGORIES = ("light", "background")  # re-rendered by rebuilding the scene
-CATEGORIES = ("noise", *SCENE_CATEGORIES)
+CATEGORIES = ("noise", *APPEARANCE_CATEGORIES)
 DEFAULT_SEVERITY = 3
 
 
@@ -86,7 +89,6 @@ def severities(suite: Suite) -> list[int]:
 
 def warm_up(env: SuiteEnv, scene: Variant, steps: int) -> None:
     """Resets to the scene and lets the scripted expert act for `steps` steps (or to success)."""
-    from bench.tasks.experts import ExpertPolicy
 
     env.reset(scene)
     expert = ExpertPolicy()
@@ -116,7 +118,7 @@ def render_scene(
             seed = stable_seed(suite.seed, f"{scene.id}/{kind}/{severity}")
             image = corrupt(clean["third_person"], kind, severity, seed)
             views.append(view("noise", f"{kind} s{severity}", {**clean, "third_person": image}))
-    for category in SCENE_CATEGORIES:
+    for category in APPEARANCE_CATEGORIES:
         for level, variant in level_variants(suite, scene.task, category, index):
             env.reset(variant)
             env.base.set_state_dict(saved)
@@ -247,8 +249,6 @@ def stored_episodes(
 ) -> tuple[pd.DataFrame | None, str]:
     """Error-free episodes of this checkpoint on this suite (latest row per variant and arm),
     matched by the run's policy path or by the checkpoint's identity hash."""
-    from bench.policies.specs import policy_identity
-    from bench.store import DB_NAME, Store
 
     if results is None or not (Path(results) / DB_NAME).is_file():
         return None, f"no results store ({results}): success change not available"

@@ -27,8 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.analysis.output import row
 from bench.core.errors import UserError
-from bench.data.demos import episode_key, load_meta, read_episode, split_files
+from bench.data.episodes import episode_key, load_meta, read_episode
+from bench.data.splits import evenly_spaced, split_files
 
 HORIZON = 32  # steps of the action chunk whose end-effector path is compared
 SAMPLES = 256
@@ -80,8 +82,7 @@ def draw_samples(data_dir: str | Path, count: int = SAMPLES) -> NeighbourSamples
     pairs = [(i, t) for i, p in enumerate(files) for t in range(lengths[episode_key(p)])]
     if len({i for i, _ in pairs}) < 2:
         raise UserError(f"{data_dir}: neighbour analysis needs windows of at least 2 episodes")
-    pick = np.unique(np.linspace(0, len(pairs) - 1, min(count, len(pairs))).round().astype(int))
-    chosen = [pairs[k] for k in pick]
+    chosen = evenly_spaced(pairs, count)
     tp, wr, proprio, instr, traj = [], [], [], [], []
     for i in sorted({i for i, _ in chosen}):
         ep = read_episode(files[i])
@@ -152,7 +153,6 @@ def random_state_score(
 
 def neighbour_rows(samples: NeighbourSamples, states: dict[str, np.ndarray]) -> list[dict]:
     """The score of each policy's states and the two baselines, as table rows."""
-    from bench.analysis.output import row
 
     n = len(samples.keys)
     rows = [

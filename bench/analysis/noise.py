@@ -21,10 +21,11 @@ import pandas as pd
 
 from bench.analysis.output import row
 from bench.analysis.states import StateNoisePolicy
+from bench.core.vocabulary import IN_DOMAIN
 from bench.policies.checkpoint import CheckpointPolicy
 from bench.sim.env import EnvPool
 from bench.sim.rollout import run_episode
-from bench.suite import IN_DOMAIN, Suite, Variant
+from bench.suite import Suite, Variant
 
 DOSES = (0.0, 0.25, 0.5, 1.0)
 EPISODE_COLUMNS = (

@@ -8,7 +8,6 @@ names and renamed, so a killed run never leaves a half-written table.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ matplotlib.use("Agg")  # headless: plots are files
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from bench.core.files import atomic_write_text
 from bench.report.plots import save_figure  # noqa: E402
 
 COLUMNS = ("analysis", "policy", "category", "condition", "metric", "value", "n", "note")
@@ -84,9 +84,7 @@ def _cell(r: Any) -> str:
 
 
 def write_text(path: Path, text: str) -> Path:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
     return path
 
 

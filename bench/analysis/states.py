@@ -16,7 +16,8 @@ import numpy as np
 import torch
 
 from bench.core.errors import UserError
-from bench.policies.checkpoint import VIEWS, CheckpointPolicy
+from bench.core.vocabulary import VIEWS
+from bench.policies.checkpoint import CheckpointPolicy
 from bench.policies.protocol import Observation
 
 Perturb = Callable[[torch.Tensor], torch.Tensor]

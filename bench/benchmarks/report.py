@@ -16,9 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from bench.core.errors import UserError
-from bench.report.reference import CATEGORIES, ROW_ORDER
-from bench.report.table import build_table, write_table
-from bench.store import IN_DOMAIN, EpisodeRecord, Store
+from bench.core.vocabulary import CATEGORIES, IN_DOMAIN
+from bench.report.output import write_table
+from bench.report.reference import ROW_ORDER
+from bench.report.table import build_table
+from bench.store import EpisodeRecord, Store
 
 AXES = {
     "default": "default",

@@ -19,13 +19,19 @@ from typing import Any
 
 import numpy as np
 
+from bench.data.collect import collect
+from bench.evaluation.evaluate import evaluate, plan_episodes
+from bench.policies.expert import ExpertPolicy
 from bench.policies.protocol import Observation
+from bench.policies.specs import RandomPolicy
+from bench.sim.env import EnvPool, SuiteEnv
+from bench.sim.rollout import run_episode
+from bench.store import Store
 from bench.suite import Variant, load_suite
 
 
 def env_timings(suite_path: str, repeats: int = 20) -> list[dict[str, Any]]:
     """Milliseconds to make, reset, step and render, per task (medians over `repeats`)."""
-    from bench.sim.env import SuiteEnv
 
     suite = load_suite(suite_path)
     rows = []
@@ -90,9 +96,6 @@ class _EveryFrame:
 
 def render_on_demand(suite_path: str, task: str, episodes: int = 6, replan: int = 8) -> dict:
     """Episodes/hour with cameras rendered only at queries vs at every step."""
-    from bench.sim.env import SuiteEnv
-    from bench.sim.rollout import run_episode
-    from bench.tasks.experts import ExpertPolicy
 
     suite = load_suite(suite_path)
     env = SuiteEnv(suite, task)
@@ -117,7 +120,6 @@ def render_on_demand(suite_path: str, task: str, episodes: int = 6, replan: int 
 
 
 def _expert_plan(env: Any, v: Variant, expert: Any) -> np.ndarray:
-    from bench.sim.rollout import run_episode
 
     actions: list[np.ndarray] = []
 
@@ -189,8 +191,6 @@ def _harness_side(
 
 
 def _evaluate_side(suite_path: str, cats: list[str] | None, replan: int) -> dict[str, Any]:
-    from bench.evaluation.evaluate import evaluate
-    from bench.store import Store
 
     tmp = Path(tempfile.mkdtemp())
     try:
@@ -208,9 +208,6 @@ def _evaluate_side(suite_path: str, cats: list[str] | None, replan: int) -> dict
 
 
 def _bare_side(suite_path: str, cats: list[str] | None, replan: int) -> dict[str, Any]:
-    from bench.evaluation.evaluate import plan_episodes
-    from bench.policies.specs import RandomPolicy
-    from bench.sim.env import EnvPool
 
     t0 = time.perf_counter()
     suite = load_suite(suite_path)
@@ -282,8 +279,6 @@ def _eval_command(
     import subprocess
     import sys
 
-    from bench.store import Store
-
     tmp = Path(tempfile.mkdtemp())
     cmd = [sys.executable, "-m", "bench.cli", "eval", suite_path, "--policy", "random:images"]
     cmd += ["--results", str(tmp), "--workers", str(workers), "--name", f"workers_{workers}"]
@@ -316,7 +311,6 @@ def collection_rates(
 ) -> list[dict[str, Any]]:
     """Demos per minute per task with 1 and 2 worker processes (start-up included), and the
     bytes on disk per 100 demos at the suite's resolution."""
-    from bench.data.demos import collect
 
     suite = load_suite(suite_path)
     rows = []

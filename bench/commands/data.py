@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_experts(args: argparse.Namespace) -> int:
-    from bench.tasks.experts import expert_success
+    from bench.data.collect import expert_success
 
     rows = expert_success(args.suite, args.seeds, [args.task] if args.task else None)
     if args.json:
@@ -51,7 +51,7 @@ def cmd_experts(args: argparse.Namespace) -> int:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    from bench.data.demos import collect
+    from bench.data.collect import collect
 
     report = collect(args.suite, args.episodes, args.out, workers=args.workers, tasks=args.task)
     print(report.summary())

@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_sensitivity(args: argparse.Namespace) -> int:
     from bench.analysis.sensitivity import draw_windows, measure
     from bench.core.errors import UserError
-    from bench.data.demos import WindowDataset
+    from bench.data.windows import WindowDataset
     from bench.policies.checkpoint import CheckpointPolicy
 
     if args.windows < 2 or args.steps < 1:

@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.report.table import make_table
+    from bench.report.output import make_table
 
     report = make_table(args.results, args.out, args.reference, args.suite_hash)
     print("\n".join(report.summary_lines()))

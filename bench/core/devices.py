@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from bench.core.errors import UserError
+
 DEVICE_CHOICES = ("cpu", "cuda", "auto")
 DEVICE_HELP = "torch device: cpu (default), cuda, or auto (cuda when a GPU is available, else cpu)"
 
@@ -26,7 +28,6 @@ def resolve_device(name: str | None, option: str = "--device") -> str:
     Raises UserError naming `option` when CUDA is asked for and torch cannot use it, or when
     `name` is not a device this harness runs on.
     """
-    from bench.core.errors import UserError
 
     value = (name or "cpu").strip().lower()
     if value == "cpu":

@@ -20,12 +20,12 @@ from typing import Any
 
 from bench.core.devices import resolve_device
 from bench.core.errors import UserError
+from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, SCENE_CATEGORIES
 from bench.policies.protocol import Policy
 from bench.policies.specs import load_policy, policy_identity, prepare_policy
-from bench.sim.env import SCENE_CATEGORIES
 from bench.sim.rollout import EpisodeOutcome, run_episode
 from bench.store import EpisodeRecord, Store, write_eval_info
-from bench.suite import CATEGORIES, IN_DOMAIN, Suite, Variant, load_suite
+from bench.suite import Suite, Variant, load_suite
 
 Job = tuple[Variant, str]  # (the variant as stored, arm)
 

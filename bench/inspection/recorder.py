@@ -42,14 +42,19 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from bench.core.errors import UserError
+from bench.core.files import atomic_path
+from bench.core.vocabulary import VIEWS
 from bench.policies.protocol import Observation, Policy
+from bench.policies.specs import identity_needs_policy, load_policy, policy_identity
+from bench.sim.env import EnvPool
 from bench.sim.rollout import EpisodeOutcome, run_episode
 from bench.store import ARMS, Store
-from bench.suite import Suite, Variant
+from bench.suite import Suite, Variant, load_suite
+from bench.tasks import DEFAULT_WORKSPACE
 
 TIMELINE = "step"
 APPLICATION_ID = "arps-bench"
-CAMERAS = ("third_person", "wrist")
+CAMERAS = VIEWS
 PCS = 3  # principal components of the predictive state shown per token
 PREDICTED = "predicted"  # the one legend entry of every predicted chunk's series
 WORKSPACE_HEIGHT = 0.4  # metres above the table top (z = 0) that the workspace box spans
@@ -188,8 +193,6 @@ def select_episodes(episodes: pd.DataFrame, args: InspectArgs) -> pd.DataFrame:
 
 def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
     """The suite, policy and replan interval of a run, checked against what the run stored."""
-    from bench.policies.specs import identity_needs_policy, load_policy, policy_identity
-    from bench.suite import load_suite
 
     where = f"run {info['run_id']} ({info['name']})"
     if not info.get("suite_path"):
@@ -389,7 +392,6 @@ Box = tuple[np.ndarray, np.ndarray]  # lower and upper corners (x, y, z), metres
 
 def workspace_box(env: Any) -> Box:
     """The task's workspace: its adapter's x and y ranges on the table, from the table top up."""
-    from bench.tasks import DEFAULT_WORKSPACE
 
     (x0, x1), (y0, y1) = getattr(getattr(env, "adapter", None), "workspace", DEFAULT_WORKSPACE)
     return np.array([x0, y0, 0.0]), np.array([x1, y1, WORKSPACE_HEIGHT])
@@ -511,9 +513,7 @@ def record_episode(
     key = f"{header.get('run_id', '')}/{played.id}/{arm}"
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid5(_NAMESPACE, key))
     rec.set_log_time_enabled(False)  # the step timeline only: replays are reproducible
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         rec.save(tmp)
         rec.send_recording_name(f"{header.get('run_name', 'replay')} {played.id} {arm}")
         rec.log("info/variant", _variant_text(played, arm, replan, header), static=True)
@@ -527,9 +527,6 @@ def record_episode(
         rec.send_blueprint(episode_blueprint(bool(recorder.states), outcome.steps, box))
         rec.flush()
         rec.disconnect()  # closes the file and writes its footer
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return outcome
 
 
@@ -593,8 +590,6 @@ def inspect_episodes(args: InspectArgs, echo: Callable[[str], None] = print) -> 
         echo("no stored episode matches the selection: nothing to replay")
         return report
     import torch
-
-    from bench.sim.env import EnvPool
 
     suite, policy, replan = replay_setup(info)
     threads = torch.get_num_threads()

@@ -18,19 +18,19 @@ from typing import Any
 
 from bench.core.errors import ConfigError, UserError
 from bench.core.schema import Checker, join, read_yaml
-from models.config import ARCHITECTURES, STEMS
+from bench.core.vocabulary import (
+    ARCHITECTURES,
+    EVAL_CATEGORIES,
+    FUTURE_TARGETS,
+    INTERFACES,
+    LAYER_NAMES,
+    NO_TEACHER,
+    STATE_LOSSES,
+    STEMS,
+    TEACHERS,
+)
 
-INTERFACES = ("arps", "jepa_dense", "fast_wam")
-OFFLINE_TEACHERS = ("jepa-mini", "dino-mini", "geom-mini")  # trained here from the demos
-PUBLISHED_TEACHERS = ("vjepa2", "dinov2", "vggt")  # need local weights
-BASELINE_TEACHERS = ("pixels",)  # parameter-free pooled pixels
-TEACHERS = ("none", *OFFLINE_TEACHERS, *PUBLISHED_TEACHERS, *BASELINE_TEACHERS)
-FUTURE_TARGETS = ("both", "near", "present")
-STATE_LOSSES = ("both", "abs", "delta")
-LAYER_NAMES = ("first", "mid", "last")
 UNTRAINED_POLICIES = ("expert", "random")  # rows evaluated without training
-EVAL_CATEGORIES = ("in_domain", "camera", "robot", "language", "light", "background", "noise",
-                   "layout")  # fmt: skip
 DEFAULT_ROW = "default"
 ROW_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")  # row names become directory names
 ROW_KEYS = ("name", "report_row")  # reserved keys of an axis variant; the rest are overrides
@@ -62,10 +62,10 @@ def _weight(c: Checker, value: Any, path: str) -> float:
 # planning time.
 SWITCHES: dict[str, Callable[[Checker, Any, str], Any]] = {
     "interface": _choice(INTERFACES),
-    "teacher": _choice(TEACHERS),
+    "teacher": _choice((NO_TEACHER, *TEACHERS)),
     "num_state_tokens": _positive_int,
     "extract_layer": _layer,
-    "future_target": _choice(FUTURE_TARGETS),
+    "future_target": _choice(tuple(FUTURE_TARGETS)),
     "state_loss": _choice(STATE_LOSSES),
     "detach_predictor_input": lambda c, v, p: c.boolean(v, p),
     "video_loss_weight": _weight,

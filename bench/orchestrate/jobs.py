@@ -20,14 +20,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 from bench.core.errors import ConfigError, UserError
-from bench.orchestrate.grid import OFFLINE_TEACHERS, Grid, Row
+from bench.core.files import atomic_write_text, canonical_json
+from bench.core.vocabulary import MINI_TEACHERS
+from bench.orchestrate.grid import Grid, Row
 
 KINDS = ("collect", "teacher", "cache", "train", "eval")
 KEY_CHARS = 16  # hex characters of a job key (64 bits)
@@ -104,32 +105,9 @@ class Backend(Protocol):
 # Hashing.
 
 
-def canonical(data: Any) -> str:
-    """JSON with sorted keys and no whitespace: equal inputs give equal text."""
-    return json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
-
-
 def job_key(kind: str, inputs: Mapping[str, Any]) -> str:
-    return hashlib.sha256(canonical({"kind": kind, "inputs": inputs}).encode()).hexdigest()[
-        :KEY_CHARS
-    ]
-
-
-def hash_files(root: Path, patterns: Iterable[str]) -> str:
-    """Hash of the relative paths and contents of the files (and directories' .py files) that
-    the glob patterns match under root; patterns that match nothing contribute nothing."""
-    files: set[Path] = set()
-    for pattern in patterns:
-        for match in root.glob(pattern):
-            if match.is_dir():
-                files.update(p for p in match.rglob("*.py") if "__pycache__" not in p.parts)
-            elif match.is_file() and match.suffix in (".py", ".yaml", ".yml", ".json"):
-                files.add(match)
-    digest = hashlib.sha256()
-    for path in sorted(files):
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
-        digest.update(path.read_bytes() + b"\0")
-    return digest.hexdigest()[:KEY_CHARS]
+    text = canonical_json({"kind": kind, "inputs": inputs}, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:KEY_CHARS]
 
 
 def flatten(data: Any, prefix: str = "") -> dict[str, Any]:
@@ -187,16 +165,8 @@ class Ledger:
             "result": dict(result), "started_at": started, "finished_at": finished,
             "wall_s": round(finished - started, 3),
         }  # fmt: skip
-        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{job.key}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(json.dumps(record, indent=1, sort_keys=True, default=str))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path(job.key))
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        text = json.dumps(record, indent=1, sort_keys=True, default=str)
+        atomic_write_text(self.path(job.key), text, fsync=True)
 
     def previous(self, slot: str, exclude_key: str) -> dict[str, Any] | None:
         """The most recent record of the same slot under another key, if any."""
@@ -332,7 +302,7 @@ def _teacher_jobs(
     ledger = str(s.layout.work_ledger.dir)
     common = {"teacher": teacher, "data_dir": data_dir, "profile": s.profile,
               "threads": s.threads, "device": s.device}  # fmt: skip
-    if teacher in OFFLINE_TEACHERS:
+    if teacher in MINI_TEACHERS:
         inputs = {"data": collect.key, "teacher": teacher, "profile": s.profile,
                   "code": backend.code_version("teacher")}  # fmt: skip
         key = job_key("teacher", inputs)

@@ -7,15 +7,14 @@ neither the simulator nor, apart from resolving training configurations, torch.
 from __future__ import annotations
 
 import dataclasses
-import importlib.metadata
 import json
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 from bench.core.errors import UserError
 from bench.core.paths import REPO
-from bench.orchestrate.jobs import Job, Ledger, Probe, hash_files
+from bench.core.versions import package_versions, source_hash
+from bench.orchestrate.jobs import Job, Ledger, Probe
 
 # The source each job kind runs: editing any of it changes the keys of that kind's jobs.
 CODE: dict[str, tuple[str, ...]] = {
@@ -37,20 +36,9 @@ LIBRARIES: dict[str, tuple[str, ...]] = {
 DONE_MARKER = "DONE"  # written by bench.training.trainer into a finished checkpoint directory
 
 
-@cache
-def _library_versions(kind: str) -> dict[str, str]:
-    out = {}
-    for name in LIBRARIES[kind]:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
-
-
 @dataclasses.dataclass
 class HarnessBackend:
-    """Runs jobs with the harness's own library functions (bench.data.demos, bench.teachers,
+    """Runs jobs with the harness's own library functions (bench.data.collect, bench.teachers,
     bench.training.trainer, bench.evaluation.evaluate); probes their outputs through their own
     markers."""
 
@@ -63,8 +51,8 @@ class HarnessBackend:
         return load_suite(suite).raw_hash
 
     def code_version(self, kind: str) -> str:
-        libs = ",".join(f"{k}={v}" for k, v in _library_versions(kind).items())
-        return f"{hash_files(self.root, CODE[kind])}/{libs}"
+        libs = ",".join(f"{k}={v}" for k, v in package_versions(LIBRARIES[kind]).items())
+        return f"{source_hash(self.root, CODE[kind])}/{libs}"
 
     def resolve_train(self, profile: str, config: dict[str, Any]) -> tuple[dict[str, Any], str]:
         import bench.training.trainer as train_module
@@ -158,7 +146,7 @@ def _probe_eval(job: Job) -> Probe:
 
 
 def _run_collect(p: dict[str, Any]) -> dict[str, Any]:
-    from bench.data.demos import collect
+    from bench.data.collect import collect
 
     collect(Path(p["suite"]), int(p["episodes_per_task"]), Path(p["out_dir"]),
             workers=int(p["workers"]), progress=True)  # fmt: skip

@@ -15,7 +15,6 @@ import json
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -24,6 +23,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from bench.core.errors import ConfigError, UserError
+from bench.core.files import atomic_write_text
 from bench.orchestrate.executors import Bar, LocalExecutor, RayExecutor
 from bench.orchestrate.grid import Grid, load_grid
 from bench.orchestrate.jobs import (
@@ -501,12 +501,8 @@ def write_manifest(s: PlanSettings, graph: JobGraph, summary: RunSummary) -> Pat
     rows = sorted(entries.values(), key=lambda r: (order.get(r["name"], len(order)),
                                                   r["seed"] is None, r["seed"] or 0))  # fmt: skip
     data = {**ident, "written_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "rows": rows}
-    s.layout.results.mkdir(parents=True, exist_ok=True)
     path = s.layout.results / MANIFEST
-    fd, tmp = tempfile.mkstemp(dir=s.layout.results, prefix=".grid.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1)
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=1))
     return path
 
 

@@ -19,11 +19,10 @@ from safetensors.torch import load_file
 
 from bench.core.devices import resolve_device
 from bench.core.errors import UserError
+from bench.core.vocabulary import VIEWS
 from bench.policies.protocol import Observation
 from models.config import ModelConfigError, PolicyConfig
 from models.registry import build_policy
-
-VIEWS = ("third_person", "wrist")
 
 
 class CheckpointPolicy:

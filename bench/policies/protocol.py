@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from bench.suite import Suite
 
 PROPRIO_DIM = 18  # robot state (15) + observed goal position (3); see Observation.proprio
 
@@ -45,3 +48,13 @@ class Policy(Protocol):
 
     def act(self, obs: Observation) -> np.ndarray:
         """Returns float32 [chunk, A] actions in the env's action units."""
+
+
+def factory_arguments(suite: Suite) -> dict[str, Any]:
+    """What the harness tells every factory about the suite: `image_sizes` ({camera: (H, W)} of
+    the two cameras) and `control_mode`. A factory is called once per process for the whole
+    suite, so where tasks use different control modes it gets the first task's (today the suite
+    schema allows only pd_ee_delta_pos)."""
+    sizes = {name: (cam.height, cam.width) for name, cam in suite.cameras.items()}
+    first_task = next(iter(suite.tasks.values()))
+    return {"image_sizes": sizes, "control_mode": first_task.control_mode}

@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 
 from bench.core.errors import UserError
-from bench.policies.protocol import Observation
+from bench.policies.protocol import Observation, factory_arguments
 
 if TYPE_CHECKING:
     from bench.suite import Suite
@@ -320,8 +320,6 @@ def open_remote(spec: RemoteSpec, suite: Suite | None = None) -> RemotePolicy:
     """The client of `spec`, checked against the suite's cameras and control mode if given."""
     if suite is None:
         return RemotePolicy(spec)
-    from bench.policies.specs import factory_arguments
-
     arguments = factory_arguments(suite)
     return RemotePolicy(spec, arguments["control_mode"], arguments["image_sizes"])
 

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.core.errors import UserError
-from bench.policies.protocol import Observation, Policy
+from bench.policies.protocol import Observation, Policy, factory_arguments
 from bench.policies.remote import (
     IMAGE_KEYS,
     PROMPT_KEY,
@@ -33,11 +33,12 @@ from bench.policies.remote import (
     pack,
     unpack,
 )
+from bench.policies.specs import load_policy, parse_import_spec, policy_identity, prepare_policy
+from bench.suite import Suite
 
 if TYPE_CHECKING:
     from websockets.sync.server import Request, Response, ServerConnection
 
-    from bench.suite import Suite
 
 log = logging.getLogger(__name__)
 _CAMERAS = {key: camera for camera, key in IMAGE_KEYS.items()}
@@ -47,7 +48,6 @@ def build_served(spec: str, suite: Suite | None) -> Policy:
     """The policy of `spec`, refused where it cannot be served: the scripted expert (and any
     policy that says it needs the simulator's state, which no observation carries), and an
     import spec without the suite its factory is built for."""
-    from bench.policies.specs import load_policy, parse_import_spec, prepare_policy
 
     if spec == "expert":
         raise UserError(
@@ -69,7 +69,6 @@ def server_metadata(spec: str, policy: Policy, suite: Suite | None) -> dict[str,
     """What a client receives on connecting: the served policy's identity (which enters the
     client's run identity), name and whether it needs images; with a suite, the camera sizes
     and control mode it was built for (a client evaluating another suite refuses it)."""
-    from bench.policies.specs import factory_arguments, policy_identity
 
     metadata: dict[str, Any] = {
         "server": "arps-bench",
@@ -148,7 +147,6 @@ class PolicyServer:
         with self._lock:
             if self._idle:
                 return self._idle.pop()
-        from bench.policies.specs import load_policy
 
         return load_policy(self.spec, self.suite)
 

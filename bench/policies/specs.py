@@ -22,7 +22,7 @@ from urllib.parse import parse_qsl, urlencode
 import numpy as np
 
 from bench.core.errors import UserError
-from bench.policies.protocol import Observation, Policy
+from bench.policies.protocol import Observation, Policy, factory_arguments
 from bench.policies.remote import connected, open_remote, parse_remote_spec
 
 if TYPE_CHECKING:
@@ -73,7 +73,7 @@ def load_policy(spec: str, suite: Suite | None = None, device: str = "cpu") -> P
     ignore it. Raises UserError naming the spec when it cannot be resolved.
     """
     if spec == "expert":
-        from bench.tasks.experts import ExpertPolicy
+        from bench.policies.expert import ExpertPolicy
 
         return ExpertPolicy()
     if spec == "random":
@@ -289,16 +289,6 @@ def _parse_query(spec: str, query: str | None) -> dict[str, str]:
             raise UserError(f"policy {spec!r}: option {key!r} given twice")
         options[key] = value
     return options
-
-
-def factory_arguments(suite: Suite) -> dict[str, Any]:
-    """What the harness tells every factory about the suite: `image_sizes` ({camera: (H, W)} of
-    the two cameras) and `control_mode`. A factory is called once per process for the whole
-    suite, so where tasks use different control modes it gets the first task's (today the suite
-    schema allows only pd_ee_delta_pos)."""
-    sizes = {name: (cam.height, cam.width) for name, cam in suite.cameras.items()}
-    first_task = next(iter(suite.tasks.values()))
-    return {"image_sizes": sizes, "control_mode": first_task.control_mode}
 
 
 def weights_hash(spec: str, policy: object) -> str | None:

@@ -16,11 +16,10 @@ Rendered with matplotlib's Agg backend (no display needed).
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib
 
@@ -30,8 +29,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-if TYPE_CHECKING:
-    from bench.report.table import AblationTable
+from bench.core.files import atomic_path
+from bench.report.table import AblationTable, run_label
 
 DPI = 120
 MAX_WIDTH_PX = 2400  # readable on a laptop at 100 % zoom: 20 inches at DPI
@@ -58,17 +57,17 @@ def save_figure(fig: plt.Figure, path: Path, max_width_px: int | None = None) ->
     With `max_width_px`, a figure whose tight bounding box came out wider is saved again at a
     proportionally lower dpi, so no figure of the table exceeds the readable width.
     """
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
-    if max_width_px is not None:
-        from PIL import Image  # matplotlib's own dependency
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=DPI, bbox_inches="tight")
+        if max_width_px is not None:
+            from PIL import Image  # matplotlib's own dependency
 
-        with Image.open(tmp) as image:
-            width = image.width
-        if width > max_width_px:
-            fig.savefig(tmp, dpi=DPI * max_width_px / width * 0.995, bbox_inches="tight")
+            with Image.open(tmp) as image:
+                width = image.width
+            if width > max_width_px:
+                dpi = DPI * max_width_px / width * 0.995
+                fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 
@@ -120,8 +119,6 @@ class Row:
 
 def grouped_rows(table: AblationTable, exclude: frozenset[str] = frozenset()) -> list[Row]:
     """The table's runs top to bottom with a heading row before each axis, as in the table."""
-    from bench.report.table import run_label
-
     rows: list[Row] = []
     previous = None
     for run_id, name, axis in zip(
@@ -303,8 +300,6 @@ def _level_lines(
     ax: plt.Axes, table: AblationTable, sub: pd.DataFrame, styles: dict, whiskers: bool
 ) -> None:
     """One category panel: a line per run over the levels (whiskers, or the default's band)."""
-    from bench.report.table import run_label
-
     runs = list(zip(table.runs["run_id"], table.runs["name"], strict=True))
     for k, (run_id, name) in enumerate(runs):
         run = sub[(sub["run_id"] == run_id) & (sub["n_valid"] > 0)].sort_values("level")

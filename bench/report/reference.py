@@ -29,8 +29,8 @@ import yaml
 
 from bench.core.errors import ConfigError, UserError
 from bench.core.paths import REFERENCE_PATH
+from bench.core.vocabulary import CATEGORIES
 
-CATEGORIES = ("camera", "robot", "language", "light", "background", "noise", "layout")
 REFERENCE_LABEL = "published LIBERO / LIBERO-Plus figures (ARPS report), not measured here"
 
 TEACHER_ALIASES = {

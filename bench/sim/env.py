@@ -16,12 +16,14 @@ from typing import Any
 import numpy as np
 
 from bench.core.errors import UserError
+from bench.core.vocabulary import SCENE_CATEGORIES, VIEWS
 from bench.policies.protocol import Observation
+from bench.sim.perturb.noise import corrupt
+from bench.sim.perturb.scene import perturbable
 from bench.sim.robot import ROBOT_UID
 from bench.suite import Suite, Variant
 
-CAMERAS = {"third_person": "base_camera", "wrist": "hand_camera"}
-SCENE_CATEGORIES = ("camera", "light", "background", "layout")  # need a reconfigure
+CAMERAS = dict(zip(VIEWS, ("base_camera", "hand_camera"), strict=True))  # view -> ManiSkill uid
 _CLASSES: dict[str, type] = {}
 
 
@@ -30,8 +32,6 @@ def task_class(env_id: str) -> type:
     if env_id not in _CLASSES:
         import mani_skill.envs  # noqa: F401  - registers the tasks
         from mani_skill.utils.registration import REGISTERED_ENVS
-
-        from bench.sim.perturb.scene import perturbable
 
         if env_id not in REGISTERED_ENVS:
             raise UserError(
@@ -148,8 +148,6 @@ class SuiteEnv:
                 out["third_person_depth"] = data["depth"][0, ..., 0].cpu().numpy().astype(np.uint16)
         v = self.variant
         if v is not None and v.category == "noise":
-            from bench.sim.perturb.noise import corrupt
-
             seed = v.params["noise_seed"] + self.steps
             out["third_person"] = corrupt(
                 out["third_person"], v.params["kind"], v.params["severity"], seed

@@ -7,12 +7,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from bench.core.vocabulary import VIEWS
+from bench.sim.env import SuiteEnv
 from bench.suite import Suite, Variant
 
 
 def render_pair(suite: Suite, variant: Variant) -> dict[str, dict[str, np.ndarray]]:
     """Clean and perturbed first observations of a variant's episode."""
-    from bench.sim.env import SuiteEnv
 
     env = SuiteEnv(suite, variant.task)
     try:
@@ -28,7 +29,7 @@ def render_pair(suite: Suite, variant: Variant) -> dict[str, dict[str, np.ndarra
 def render_side_by_side(suite: Suite, variant: Variant, path: str | Path, scale: int = 3) -> Path:
     """Writes [clean third-person | perturbed third-person | clean wrist | perturbed wrist]."""
     pair = render_pair(suite, variant)
-    tiles = [pair[a][cam] for cam in ("third_person", "wrist") for a in ("clean", "perturbed")]
+    tiles = [pair[a][cam] for cam in VIEWS for a in ("clean", "perturbed")]
     h = max(t.shape[0] for t in tiles)
     row = np.concatenate([np.pad(t, ((0, h - t.shape[0]), (0, 0), (0, 0))) for t in tiles], 1)
     img = Image.fromarray(row).resize((row.shape[1] * scale, h * scale), Image.NEAREST)

@@ -12,8 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from bench.policies.protocol import Observation
-
 OPEN, CLOSED = 1.0, -1.0
 UNIT = 0.1  # metres of TCP motion per unit of action
 CUBE_HALF = 0.02
@@ -389,66 +387,3 @@ class PokeExpert(_Expert):
             del self.memory["spot"]
             self.goto(then)
         return move(tcp, np.r_[spot, self.low], CLOSED, 1.5)
-
-
-class ExpertPolicy:
-    """The scripted expert as a Policy: one action per query, from privileged state only."""
-
-    name = "expert"
-    needs_images = False
-    needs_privileged = True
-
-    def __init__(self) -> None:
-        self._expert: _Expert | None = None
-
-    def reset(self, task: str, instruction: str, seed: int) -> None:
-        """A fresh expert of the task's adapter (UserError when the task has none)."""
-        from bench.tasks import make_expert
-
-        self._expert = make_expert(task)
-
-    def act(self, obs: Observation) -> np.ndarray:
-        assert self._expert is not None, "reset() first"
-        return self._expert.step(obs.privileged)[None]
-
-
-def expert_success(suite_path: str, seeds: int, tasks: list[str] | None = None) -> list[dict]:
-    """Runs each task's expert on `seeds` in-domain episodes; success rate and lengths."""
-    import time
-
-    from bench.core.errors import UserError
-    from bench.sim.env import SuiteEnv
-    from bench.sim.rollout import run_episode
-    from bench.suite import IN_DOMAIN, Variant, load_suite
-    from bench.tasks import make_expert
-
-    suite = load_suite(suite_path)
-    tasks = tasks or list(suite.tasks)
-    for task in tasks:
-        if task not in suite.tasks:
-            raise UserError(f"task {task!r} is not in suite {suite_path}")
-        make_expert(task)  # UserError naming a task without an expert, before any episode
-    rows = []
-    for task in tasks:
-        env, policy = SuiteEnv(suite, task), ExpertPolicy()
-        start, outcomes = time.perf_counter(), []
-        for k in range(seeds):
-            seed = suite.in_domain_seed_start + k
-            v = Variant(f"{task}/{IN_DOMAIN}/L0/{k:03d}", task, IN_DOMAIN, 0, k, seed, {}, "")
-            outcomes.append(run_episode(env, policy, v, replan=1))
-        env.close()
-        wins = sum(bool(o.success) for o in outcomes)
-        rows.append(
-            {
-                "task": task,
-                "episodes": seeds,
-                "successes": wins,
-                "success_rate": wins / seeds,
-                "mean_steps": sum(o.steps for o in outcomes) / seeds,
-                # The longest success: how short a suite's `max_episode_steps` may be.
-                "max_steps_success": max((o.steps for o in outcomes if o.success), default=0),
-                "errors": sum(o.error is not None for o in outcomes),
-                "seconds_per_episode": (time.perf_counter() - start) / seeds,
-            }
-        )
-    return rows

@@ -1,15 +1,23 @@
 """The built-in tasks: ManiSkill 3 tabletop tasks that need no asset download.
 
 Each instruction names what the third-person camera shows (colours checked against renders of
-every task). Each expert drives `pd_ee_delta_pos` from privileged state (bench/tasks/experts.py).
+every task). Each expert drives `pd_ee_delta_pos` from privileged state (`bench.tasks.experts`).
 """
 
 from __future__ import annotations
 
 import math
 
-from bench.tasks import experts
 from bench.tasks.adapter import TaskAdapter, register
+from bench.tasks.experts import (
+    LiftPegExpert,
+    PickExpert,
+    PlaceSphereExpert,
+    PokeExpert,
+    PushExpert,
+    PyramidExpert,
+    StackExpert,
+)
 
 
 def bank(**styles: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
@@ -44,7 +52,7 @@ PICK_CUBE = TaskAdapter(
         ),
         terse=("red cube to green target", "lift red cube"),
     ),
-    expert=experts.PickExpert,
+    expert=PickExpert,
     max_episode_steps=80,
 )
 
@@ -74,7 +82,7 @@ PUSH_CUBE = TaskAdapter(
         ),
         terse=("blue cube to target", "push blue cube"),
     ),
-    expert=experts.PushExpert,
+    expert=PushExpert,
     max_episode_steps=60,
 )
 
@@ -105,7 +113,7 @@ PULL_CUBE = TaskAdapter(
         ),
         terse=("pull blue cube", "blue cube back to target"),
     ),
-    expert=experts.PushExpert,
+    expert=PushExpert,
     max_episode_steps=60,
 )
 
@@ -136,7 +144,7 @@ STACK_CUBE = TaskAdapter(
         ),
         terse=("red on green", "stack red cube"),
     ),
-    expert=experts.StackExpert,
+    expert=StackExpert,
     max_episode_steps=120,
 )
 
@@ -168,7 +176,7 @@ PLACE_SPHERE = TaskAdapter(
         ),
         terse=("blue ball in bin", "ball into bin"),
     ),
-    expert=experts.PlaceSphereExpert,
+    expert=PlaceSphereExpert,
     max_episode_steps=50,
 )
 
@@ -201,7 +209,7 @@ STACK_PYRAMID = TaskAdapter(
         ),
         terse=("build a pyramid", "red beside green, blue on top"),
     ),
-    expert=experts.PyramidExpert,
+    expert=PyramidExpert,
     max_episode_steps=150,
 )
 
@@ -232,7 +240,7 @@ POKE_CUBE = TaskAdapter(
         ),
         terse=("poke red cube to target", "peg pushes cube"),
     ),
-    expert=experts.PokeExpert,
+    expert=PokeExpert,
     workspace=((-0.25, 0.45), (-0.3, 0.3)),  # the cube and the target lie beyond the usual area
     max_episode_steps=60,
 )
@@ -263,7 +271,7 @@ LIFT_PEG_UPRIGHT = TaskAdapter(
         ),
         terse=("peg upright", "stand the peg up"),
     ),
-    expert=experts.LiftPegExpert,
+    expert=LiftPegExpert,
     # The end-effector position controller keeps the hand's orientation; a quarter turn of the
     # last joint makes the fingers close across the peg (which lies along x) instead of along it.
     joint_offsets=((6, math.pi / 2),),

@@ -4,13 +4,14 @@ The network code (adapters, mini encoders) lives in `models.teachers`; this pack
 dataset, trains the offline teachers and caches their fields for training and diagnostics.
 """
 
+from bench.core.vocabulary import MINI_TEACHERS, PRETRAINED_TEACHERS, TEACHERS
 from bench.teachers.cache import TeacherCache, build_cache, cache_dir
-from bench.teachers.registry import MINI, PRETRAINED, TEACHERS, load_teacher
+from bench.teachers.registry import load_teacher
 from bench.teachers.training import PROFILES, TrainArgs, train_teacher
 
 __all__ = [
-    "MINI",
-    "PRETRAINED",
+    "MINI_TEACHERS",
+    "PRETRAINED_TEACHERS",
     "PROFILES",
     "TEACHERS",
     "TeacherCache",

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from bench.data.demos import episode_key
+from bench.data.episodes import episode_key
 from bench.teachers.episodes import list_episodes, read_depth, read_views
 from models.teachers.base import to_float_images
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import fcntl
 import functools
 import json
-import os
 import sys
 import time
 from collections import OrderedDict
@@ -33,18 +32,23 @@ import numpy as np
 import bench
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import UserError
-from bench.data.demos import episode_key, split_files
+from bench.core.files import atomic_write
+from bench.core.vocabulary import MINI_TEACHERS
+from bench.data.episodes import episode_key
+from bench.data.splits import split_files
 from bench.data.timeline import HORIZON_SAMPLES, sample_indices
 from bench.teachers.episodes import dataset_hash, episode_signature, list_episodes, read_views
 from bench.teachers.fields import episode_field
-from bench.teachers.registry import MINI, check_name, fingerprint, load_teacher, mini_dir
+from bench.teachers.registry import check_name, fingerprint, load_teacher, mini_dir
+from bench.teachers.training import train_teacher
 
 FIELD_FORMAT = 1  # bump when the field construction changes: every cache is then rebuilt
 STD_FLOOR = 1e-6  # channels flatter than this are left unscaled (std taken as 1)
 _OPEN_EPISODES = 64  # memory maps kept open per cache
 
 
-def code_version() -> str:
+def field_format() -> str:
+    """Identity of the field construction: caches built by another are rebuilt."""
     return f"arps-bench {bench.__version__} field-format {FIELD_FORMAT}"
 
 
@@ -67,13 +71,7 @@ def _check_teacher(teacher: str) -> None:
 
 def _write_atomic(path: Path, write: Any) -> None:
     """Calls write(file object) on a temporary file, then renames it over `path`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, write, fsync=True)
 
 
 def _write_json(path: Path, obj: dict) -> None:
@@ -103,7 +101,7 @@ def _identity(teacher: str, data_dir: Path, files: list[Path], weights: str | No
         "teacher_fingerprint": fingerprint(teacher, data_dir, weights),
         "weights": str(weights) if weights else None,
         "dataset_hash": dataset_hash(data_dir, files),
-        "code_version": code_version(),
+        "code_version": field_format(),
     }
 
 
@@ -210,10 +208,8 @@ def build_cache(
     device = resolve_device(device)
     data_dir = Path(data_dir)
     files = list_episodes(data_dir)
-    if teacher in MINI and weights is None:
+    if teacher in MINI_TEACHERS and weights is None:
         if not (mini_dir(data_dir, teacher) / "model.safetensors").is_file():
-            from bench.teachers.training import train_teacher
-
             train_teacher(
                 teacher, data_dir, profile, device=device, threads=threads, progress=progress
             )
@@ -309,8 +305,8 @@ class TeacherCache:
                 f"built for dataset {manifest.get('dataset_hash')}, the data in "
                 f"{data_dir} is now {current}"
             )
-        if manifest.get("code_version") != code_version():
-            reasons.append(f"built by {manifest.get('code_version')}, this is {code_version()}")
+        if manifest.get("code_version") != field_format():
+            reasons.append(f"built by {manifest.get('code_version')}, this is {field_format()}")
         try:
             weights_now = fingerprint(teacher, data_dir, manifest.get("weights"))
         except UserError:

@@ -1,6 +1,6 @@
 """What the teachers read from a dataset: checked camera frames, depth, and the dataset's identity.
 
-Episode listing, keys and the train/val split come from `bench.data.demos`; this module adds the
+Episode listing, keys and the train/val split come from `bench.data`; this module adds the
 shape checks (a bad file is named with its field and what was expected) and the fingerprints
 the cache uses to notice that the data changed.
 """
@@ -15,7 +15,8 @@ import h5py
 import numpy as np
 
 from bench.core.errors import UserError
-from bench.data.demos import episode_files, episode_key, load_meta
+from bench.core.vocabulary import VIEWS
+from bench.data.episodes import episode_files, episode_key, load_meta
 
 
 def list_episodes(data_dir: str | Path) -> list[Path]:
@@ -44,7 +45,7 @@ def _dataset(f: h5py.File, path: Path, name: str, dtype: type, ndim: int) -> h5p
 def read_views(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(third_person, wrist) uint8 [T+1, H, W, 3] of one episode, checked."""
     with h5py.File(path, "r") as f:
-        views = [_dataset(f, path, f"obs/{v}", np.uint8, 4)[()] for v in ("third_person", "wrist")]
+        views = [_dataset(f, path, f"obs/{v}", np.uint8, 4)[()] for v in VIEWS]
     for name, arr in zip(("obs/third_person", "obs/wrist"), views, strict=True):
         if arr.shape[-1] != 3 or len(arr) != len(views[0]) or len(arr) == 0:
             raise UserError(

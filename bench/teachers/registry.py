@@ -12,12 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from bench.core.errors import UserError
+from bench.core.vocabulary import MINI_TEACHERS, PRETRAINED_TEACHERS, TEACHERS
 from models.teachers import MissingWeightsError, TeacherAdapter, weights_fingerprint
-
-PRETRAINED = ("vjepa2", "dinov2", "vggt")
-MINI = ("jepa-mini", "dino-mini", "geom-mini")
-BASELINES = ("pixels",)
-TEACHERS = PRETRAINED + MINI + BASELINES
 
 
 def check_name(name: str) -> str:
@@ -40,13 +36,13 @@ def weights_dir(name: str, data_dir: str | Path, weights: str | Path | None = No
     """Directory of the teacher's weights (None for `pixels`); MissingWeightsError when a
     published teacher's files are not on this machine."""
     check_name(name)
-    if name in MINI:
+    if name in MINI_TEACHERS:
         return Path(weights) if weights else mini_dir(data_dir, name)
     if name == "vggt":
         from models.teachers.vggt import resolve_weights
 
         return Path(resolve_weights(weights))
-    if name in PRETRAINED:
+    if name in PRETRAINED_TEACHERS:
         from models.teachers import hf
 
         return hf.resolve_weights(hf.DINOV2 if name == "dinov2" else hf.VJEPA2, weights)
@@ -61,7 +57,7 @@ def fingerprint(name: str, data_dir: str | Path, weights: str | Path | None = No
         raise UserError(str(err)) from err
     if directory is None:
         return "none"
-    if name in MINI and not (directory / "model.safetensors").is_file():
+    if name in MINI_TEACHERS and not (directory / "model.safetensors").is_file():
         raise UserError(
             f"{name} weights not found at {directory}/model.safetensors: train them with "
             f"`{train_command(name, data_dir)}`"
@@ -81,7 +77,7 @@ def load_teacher(
 
     check_name(name)
     try:
-        if name in MINI:
+        if name in MINI_TEACHERS:
             from models.teachers.mini import load_mini
 
             adapter = load_mini(
@@ -104,5 +100,5 @@ def load_teacher(
     except MissingWeightsError as err:
         raise UserError(str(err)) from err
     if device is None:
-        device = "cuda" if name in PRETRAINED and torch.cuda.is_available() else "cpu"
+        device = "cuda" if name in PRETRAINED_TEACHERS and torch.cuda.is_available() else "cpu"
     return adapter.to(device)

@@ -6,7 +6,6 @@ next run with the same arguments; the model files are only replaced when trainin
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
@@ -17,10 +16,12 @@ import torch
 
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import UserError
+from bench.core.schedules import cosine_decay, warmup_fraction
+from bench.core.vocabulary import MINI_TEACHERS
 from bench.teachers.bank import load_bank
 from bench.teachers.episodes import dataset_hash
 from bench.teachers.objectives import OBJECTIVES
-from bench.teachers.registry import MINI, mini_dir
+from bench.teachers.registry import mini_dir
 from models.teachers.mini import OBJECTIVES as NAME_TO_OBJECTIVE
 from models.teachers.mini import MiniConfig, save_mini
 
@@ -84,10 +85,8 @@ def _schedules(step: int, args: TrainArgs, elapsed_s: float = 0.0) -> tuple[floa
     progress = step / max(1, args.steps)
     if args.time_limit_s:
         progress = max(progress, elapsed_s / args.time_limit_s)
-    progress = min(1.0, progress)
-    lr = args.lr * min(1.0, (step + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * progress))
-    momentum = 1 - (1 - args.ema_start) * 0.5 * (1 + math.cos(math.pi * progress))
-    return lr, momentum
+    decay = cosine_decay(progress)
+    return args.lr * warmup_fraction(step, warmup) * decay, 1 - (1 - args.ema_start) * decay
 
 
 def train_teacher(
@@ -105,8 +104,10 @@ def train_teacher(
     model.safetensors and config.json (default `DIR/teachers/<name>/`). `device` is cpu
     (default), cuda or auto (`bench.core.devices.resolve_device`); the weights are saved from the
     CPU and the device is recorded in config.json's `training.device`."""
-    if name not in MINI:
-        raise UserError(f"unknown mini teacher {name!r}: expected one of {', '.join(MINI)}")
+    if name not in MINI_TEACHERS:
+        raise UserError(
+            f"unknown mini teacher {name!r}: expected one of {', '.join(MINI_TEACHERS)}"
+        )
     if args is None and profile not in PROFILES:
         raise UserError(f"unknown profile {profile!r}: expected one of {', '.join(PROFILES)}")
     args = args or PROFILES[profile]

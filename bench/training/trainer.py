@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -33,8 +31,14 @@ from typing import Any, get_type_hints
 import torch
 from safetensors.torch import load_file, save_file
 
+from bench.analysis.sensitivity import draw_windows, measure
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import ConfigError, UserError
+from bench.core.files import atomic_path, atomic_write_json, atomic_write_text
+from bench.core.schedules import warmup_then_cosine
+from bench.data.episodes import load_meta
+from bench.data.windows import WindowDataset
+from bench.teachers.cache import TeacherCache
 from bench.training.augment import random_shift
 from bench.training.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
@@ -42,7 +46,6 @@ from models.registry import build_policy
 
 ADAM_BETAS = (0.9, 0.95)
 CHECKPOINT_FORMAT = "arps-bench-checkpoint/1"
-LAYER_NAMES = ("first", "mid", "last")
 # Fields that change how a run is carried out but not what it computes; left out of the hash.
 NON_SEMANTIC = ("threads", "ckpt_every", "log_every", "snapshot_every", "profile", "device")
 
@@ -260,13 +263,10 @@ def train(
     out_dir = Path(out_dir)
     if _finished(out_dir, cfg):
         return out_dir
-    from bench.data.demos import WindowDataset, load_meta  # late: the data layer opens HDF5 files
 
     meta = load_meta(data_dir)
     cache = None
     if cfg.model.uses_teacher:
-        from bench.teachers.cache import TeacherCache
-
         cache = TeacherCache.open(data_dir, cfg.model.teacher)
     dataset = WindowDataset(data_dir, split="train", teacher=cache)
     try:
@@ -493,11 +493,7 @@ def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Adam
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
     """Linear warm-up over `warmup_frac` of the steps, then cosine decay to zero."""
-    warmup = max(1, round(cfg.warmup_frac * cfg.steps))
-    if step < warmup:
-        return cfg.lr * (step + 1) / warmup
-    progress = (step - warmup) / max(1, cfg.steps - warmup)
-    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
+    return warmup_then_cosine(step, cfg.steps, cfg.lr, round(cfg.warmup_frac * cfg.steps))
 
 
 def to_device(batch: dict[str, Any], device: str) -> dict[str, Any]:
@@ -525,12 +521,9 @@ def measure_throughput(
     cfg: TrainConfig, data_dir: Path, steps: int = 20, warmup: int = 3
 ) -> dict[str, float]:
     """Training samples/s of `cfg` on `data_dir` (data loading included), after a warm-up."""
-    from bench.data.demos import WindowDataset
 
     cache = None
     if cfg.model.uses_teacher:
-        from bench.teachers.cache import TeacherCache
-
         cache = TeacherCache.open(data_dir, cfg.model.teacher)
     dataset = WindowDataset(data_dir, split="train", teacher=cache)
     return probe_throughput(Trainer(cfg, dataset, cache.dim if cache else 0), steps, warmup)
@@ -629,7 +622,6 @@ def _log_sensitivity(trainer: Trainer, probe: Any, out_dir: Path, step: int) -> 
     """Appends the model's input sensitivity on `probe` windows to sensitivity.jsonl."""
     if probe is None or len(probe) < 2:
         return
-    from bench.analysis.sensitivity import draw_windows, measure
 
     report = measure(trainer.model, draw_windows(probe, PROBE_WINDOWS, trainer.cfg.seed))
     path = out_dir / "sensitivity.jsonl"
@@ -652,9 +644,7 @@ def _jsonl_rows_through(path: Path, last_step: int) -> list[dict[str, Any]]:
 
 
 def _write_jsonl_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    os.replace(tmp, path)
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def _save_snapshot(trainer: Trainer, out_dir: Path, step: int) -> Path:
@@ -667,16 +657,14 @@ def _save_snapshot(trainer: Trainer, out_dir: Path, step: int) -> Path:
 
 
 def _save_atomic(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str, str]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
     # Always from the CPU: a checkpoint written on a GPU loads anywhere.
-    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp), metadata)
-    os.replace(tmp, path)
+    cpu = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
+    with atomic_path(path) as tmp:
+        save_file(cpu, str(tmp), metadata)
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_json(path, data, indent=2)
 
 
 def _progress_bar(total: int, start: int, enabled: bool) -> Any:

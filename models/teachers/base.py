@@ -15,8 +15,9 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from bench.core.vocabulary import VIEWS
+
 GRID = 8  # rows and columns of one camera's region
-VIEWS = ("third_person", "wrist")
 NUM_POSITIONS = GRID * GRID * len(VIEWS)  # 128
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)

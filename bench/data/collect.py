@@ -1,9 +1,10 @@
-"""Demonstrations: collection by the scripted experts, the on-disk format, and training windows.
+"""Collection: the scripted experts record demonstrations into a dataset directory.
 
-On disk (see docs/data.md): one HDF5 file per episode at `DIR/<task>/ep_<seed>.h5`, written to a
-temporary name and renamed, so a killed collection never leaves a half-written episode; seeds on
-which the expert failed are marked `DIR/<task>/failed_<seed>` and skipped on rerun. `DIR/meta.json`
-describes the dataset (suite hash, resolution, statistics, library versions, dataset hash).
+One HDF5 file per episode at `DIR/<task>/ep_<seed>.h5`, written to a temporary name and renamed,
+so a killed collection never leaves a half-written episode; seeds on which the expert failed are
+marked `DIR/<task>/failed_<seed>` and skipped on rerun. `DIR/meta.json` (written last) describes
+the dataset: suite hash, resolution, statistics of the training split, library versions, dataset
+hash. See docs/data.md.
 """
 
 from __future__ import annotations
@@ -23,19 +24,15 @@ import h5py
 import numpy as np
 
 from bench.core.errors import UserError
-from bench.data.timeline import sample_indices
+from bench.core.files import atomic_write_text
+from bench.core.versions import package_versions
+from bench.core.vocabulary import CHUNK, IN_DOMAIN
+from bench.data.episodes import FORMAT_VERSION, episode_files, episode_key, read_episode
+from bench.data.splits import split_files
+from bench.policies.expert import ExpertPolicy
 from bench.policies.protocol import PROPRIO_DIM, Observation
-from bench.suite import IN_DOMAIN, Suite, Variant, load_suite
+from bench.suite import Suite, Variant, load_suite
 from bench.tasks import make_expert
-
-CHUNK = 32
-VAL_EVERY = 10  # every 10th episode of a task (in seed order) is in the validation split
-VIEWS = ("third_person", "wrist")
-FORMAT_VERSION = 2  # 2: proprio carries the observed goal position (18 channels, was 15)
-
-
-# ---------------------------------------------------------------------------------------------
-# Collection
 
 
 @dataclass
@@ -108,7 +105,6 @@ def _init_worker(suite_path: str, render_threads: int | None = None) -> None:
 def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
     """Runs the expert on (task, seed) in a worker; writes a temporary file when it succeeds."""
     from bench.sim.rollout import run_episode
-    from bench.tasks.experts import ExpertPolicy
 
     suite: Suite = _WORKER["suite"]
     env = _WORKER["pool"].get(task)
@@ -284,58 +280,6 @@ def _accept(
     bar.update(1)
 
 
-# ---------------------------------------------------------------------------------------------
-# Reading
-
-
-def episode_files(data_dir: str | Path) -> list[Path]:
-    """Every recorded episode, sorted by task then seed."""
-    files = list(Path(data_dir).glob("*/ep_*.h5"))
-    return sorted(files, key=lambda p: (p.parent.name, int(p.stem.split("_")[1])))
-
-
-def episode_key(path: Path) -> str:
-    """`<task>/ep_<seed>`, the key the teacher cache uses."""
-    return f"{path.parent.name}/{path.stem}"
-
-
-def read_episode(
-    path: str | Path, images: bool = True, views: tuple[str, ...] | None = None
-) -> dict[str, Any]:
-    """Loads one episode into memory: every stored image stream, or only `views`."""
-    with h5py.File(path, "r") as f:
-        ep = {k: f[k][()] for k in ("proprio", "ee_pos", "actions")}
-        if images:
-            ep.update({k: f[f"obs/{k}"][()] for k in f["obs"] if views is None or k in views})
-        ep["attrs"] = dict(f.attrs)
-    return ep
-
-
-def split_of(index_in_task: int, episodes_in_task: int) -> str:
-    """Every VAL_EVERY-th episode of a task is for validation; a task with fewer episodes (but
-    at least two) gives its last one."""
-    if episodes_in_task < VAL_EVERY:
-        last = episodes_in_task >= 2 and index_in_task == episodes_in_task - 1
-        return "val" if last else "train"
-    return "val" if index_in_task % VAL_EVERY == VAL_EVERY - 1 else "train"
-
-
-def split_files(data_dir: str | Path, split: str) -> list[Path]:
-    """Episodes of a split; the split is by episode, never by frame."""
-    if split not in ("train", "val", "all"):
-        raise ValueError(f"split must be train, val or all, got {split!r}")
-    files = episode_files(data_dir)
-    per_task: dict[str, int] = {}
-    for p in files:
-        per_task[p.parent.name] = per_task.get(p.parent.name, 0) + 1
-    out, count = [], {}
-    for p in files:
-        i = count[p.parent.name] = count.get(p.parent.name, -1) + 1
-        if split == "all" or split_of(i, per_task[p.parent.name]) == split:
-            out.append(p)
-    return out
-
-
 def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
     """Statistics over the training split, resolution, hashes and versions."""
     files = episode_files(out)
@@ -365,115 +309,46 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
         ],
         "versions": _versions(),
     }
-    tmp = out / "meta.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, out / "meta.json")
+    atomic_write_text(out / "meta.json", json.dumps(meta, indent=1))
     return meta
 
 
-def load_meta(data_dir: str | Path) -> dict[str, Any]:
-    path = Path(data_dir) / "meta.json"
-    if not path.is_file():
-        raise UserError(
-            f"{path} is missing: collect the dataset first "
-            f"(perturbation-suite collect SUITE --out {data_dir})"
-        )
-    return json.loads(path.read_text())
-
-
 def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for pkg in ("mani-skill", "sapien", "numpy", "h5py", "torch", "arps-bench"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = "absent"
-    return out
+    return dict(package_versions(("mani-skill", "sapien", "numpy", "h5py", "torch", "arps-bench")))
 
 
-# ---------------------------------------------------------------------------------------------
-# Training windows
+def expert_success(suite_path: str, seeds: int, tasks: list[str] | None = None) -> list[dict]:
+    """Runs each task's expert on `seeds` in-domain episodes; success rate and lengths."""
+    from bench.sim.env import SuiteEnv
+    from bench.sim.rollout import run_episode
 
-
-class WindowDataset:
-    """Training windows on the report's timeline (see docs/interfaces.md for the contract).
-
-    Args:
-        data_dir: a collected dataset.
-        split: "train", "val" or "all".
-        teacher: a teacher name or an object with `targets(episode_key, t)`; adds `teacher`.
-        chunk: action chunk length.
-    """
-
-    def __init__(
-        self, data_dir: str | Path, split: str = "train", teacher: Any = None, chunk: int = CHUNK
-    ) -> None:
-        self.data_dir, self.split, self.chunk = Path(data_dir), split, chunk
-        self.meta = load_meta(data_dir)
-        self.files = split_files(data_dir, split)
-        if not self.files:
-            raise UserError(f"{data_dir} has no episodes in split {split!r}")
-        self.teacher = self._open_teacher(teacher)
-        self._mean = np.asarray(self.meta["proprio_mean"], np.float32)
-        self._std = np.asarray(self.meta["proprio_std"], np.float32)
-        self._episodes: dict[int, dict[str, Any]] = {}
-        self.index = [
-            (i, t)
-            for i, p in enumerate(self.files)
-            for t in range(self.meta["episodes"][episode_key(p)])
-        ]
-
-    def _open_teacher(self, teacher: Any) -> Any:
-        if teacher is None or teacher == "none":
-            return None
-        if isinstance(teacher, str):
-            from bench.teachers.cache import TeacherCache
-
-            return TeacherCache.open(self.data_dir, teacher)
-        return teacher
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def episode(self, i: int) -> dict[str, Any]:
-        if i not in self._episodes:
-            self._episodes[i] = read_episode(self.files[i], views=VIEWS)  # no depth
-        return self._episodes[i]
-
-    def __getitem__(self, idx: int) -> dict[str, Any]:
-        import torch
-
-        i, t = self.index[idx]
-        ep = self.episode(i)
-        last = ep["proprio"].shape[0] - 1
-        frames_idx, valid = sample_indices(t, last)
-        frames = np.stack([ep["third_person"][frames_idx], ep["wrist"][frames_idx]], axis=1)
-        actions, pad = _chunk(ep["actions"], t, self.chunk)
-        item = {
-            "frames": torch.from_numpy(frames),
-            "frame_valid": torch.from_numpy(valid),
-            "actions": torch.from_numpy(actions),
-            "action_pad": torch.from_numpy(pad),
-            "proprio": torch.from_numpy((ep["proprio"][t] - self._mean) / self._std),
-            "instruction": str(ep["attrs"]["instruction"]),
-            "task": str(ep["attrs"]["task"]),
-            "episode": i,
-            "t": t,
-        }
-        if self.teacher is not None:
-            key = episode_key(self.files[i])
-            item["teacher"] = torch.from_numpy(np.asarray(self.teacher.targets(key, t), np.float32))
-        return item
-
-
-def _chunk(actions: np.ndarray, t: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Actions t..t+n-1 (already in [-1, 1]); past the end the last action is repeated and the
-    steps are marked as padding (losses ignore them)."""
-    real = actions[t : t + n]
-    out = np.repeat(real[-1:], n, axis=0).astype(np.float32)
-    out[: len(real)] = real
-    pad = np.ones(n, bool)
-    pad[: len(real)] = False
-    return out, pad
+    suite = load_suite(suite_path)
+    tasks = tasks or list(suite.tasks)
+    for task in tasks:
+        if task not in suite.tasks:
+            raise UserError(f"task {task!r} is not in suite {suite_path}")
+        make_expert(task)  # UserError naming a task without an expert, before any episode
+    rows = []
+    for task in tasks:
+        env, policy = SuiteEnv(suite, task), ExpertPolicy()
+        start, outcomes = time.perf_counter(), []
+        for k in range(seeds):
+            seed = suite.in_domain_seed_start + k
+            v = Variant(f"{task}/{IN_DOMAIN}/L0/{k:03d}", task, IN_DOMAIN, 0, k, seed, {}, "")
+            outcomes.append(run_episode(env, policy, v, replan=1))
+        env.close()
+        wins = sum(bool(o.success) for o in outcomes)
+        rows.append(
+            {
+                "task": task,
+                "episodes": seeds,
+                "successes": wins,
+                "success_rate": wins / seeds,
+                "mean_steps": sum(o.steps for o in outcomes) / seeds,
+                # The longest success: how short a suite's `max_episode_steps` may be.
+                "max_steps_success": max((o.steps for o in outcomes if o.success), default=0),
+                "errors": sum(o.error is not None for o in outcomes),
+                "seconds_per_episode": (time.perf_counter() - start) / seeds,
+            }
+        )
+    return rows

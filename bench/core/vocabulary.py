@@ -1,0 +1,54 @@
+"""The words the whole project shares, defined once: every other module imports them from here.
+
+Pure constants (no imports beyond the standard library), so suite parsing, grid planning and
+`models/` can all read them without pulling in torch or the simulator.
+"""
+
+from __future__ import annotations
+
+# -- evaluation splits and perturbation categories --------------------------------------------
+IN_DOMAIN = "in_domain"
+"""The clean split: the training distribution, on held-out seeds."""
+CATEGORIES = ("camera", "robot", "language", "light", "background", "noise", "layout")
+"""The seven perturbation categories, in the order of every table and figure."""
+EVAL_CATEGORIES = (IN_DOMAIN, *CATEGORIES)
+"""What an evaluation may be restricted to (`--category`, a grid's `categories`)."""
+SCENE_CATEGORIES = ("camera", "light", "background", "layout")
+"""Categories whose variants rebuild the ManiSkill scene (a reconfigure), not only its state."""
+APPEARANCE_CATEGORIES = ("light", "background")
+"""Scene categories that change only how the scene looks: one simulator state can be rendered
+both clean and perturbed (the invariance analysis compares the two)."""
+
+# -- observations and actions -----------------------------------------------------------------
+VIEWS = ("third_person", "wrist")
+"""Camera names, in the order models stack them (third-person left, wrist right)."""
+CHUNK = 32
+"""Actions per predicted chunk (the dataset's windows, the models' action horizon)."""
+
+# -- teachers -----------------------------------------------------------------------------------
+NO_TEACHER = "none"
+"""The teacher value of a policy without state supervision."""
+MINI_TEACHERS = ("jepa-mini", "dino-mini", "geom-mini")
+"""Offline teachers trained here on the suite's own demonstrations (`teacher-train`)."""
+PRETRAINED_TEACHERS = ("vjepa2", "dinov2", "vggt")
+"""Published teachers, loaded from local weights (they cannot be trained here)."""
+BASELINE_TEACHERS = ("pixels",)
+"""Parameter-free fields (pooled pixels), the floor of the diagnostics."""
+TEACHERS = (*PRETRAINED_TEACHERS, *MINI_TEACHERS, *BASELINE_TEACHERS)
+"""Every teacher a field can be cached for."""
+
+# -- model switches -----------------------------------------------------------------------------
+ARCHITECTURES = ("arps", "conv_bc")
+"""Policy families (`models.registry`): the world-action model and the plain CNN baseline."""
+INTERFACES = ("arps", "jepa_dense", "fast_wam")
+"""How the action expert reads the video expert (predictive state, dense H_t^l, Fast-WAM)."""
+STEMS = ("conv", "dct")
+"""How the video expert embeds the current frame."""
+ACTION_CONDITIONINGS = ("global", "tokens")
+"""How instruction and proprio reach the action expert."""
+FUTURE_TARGETS = {"both": (1, 2), "near": (1,), "present": (0,)}
+"""Future-target name -> the latent horizons its state tokens are supervised at."""
+STATE_LOSSES = ("both", "abs", "delta", "none")
+"""Which alignment terms train the heads: absolute and temporal-difference, one, or neither."""
+LAYER_NAMES = ("first", "mid", "last")
+"""Names a config may give the extraction layer l instead of its number."""

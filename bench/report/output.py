@@ -1,0 +1,234 @@
+"""Writing the ablation table: Markdown, CSV and LaTeX files, the PNG figures, one command.
+
+`make_table` (the `table` command) builds the table from the store (`bench.report.table`),
+writes every file atomically and returns what it wrote; the figures come from
+`bench.report.plots`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from bench.core.files import atomic_write_text
+from bench.report.plots import plot_categories, plot_forest, plot_levels
+from bench.report.reference import (
+    REFERENCE_LABEL,
+)
+from bench.report.table import (
+    BLIND_COLUMNS,
+    AblationTable,
+    build_table,
+    display_frame,
+    main_frame,
+    reference_frame,
+    tidy_frame,
+)
+from bench.store import Store
+
+# -- writing -------------------------------------------------------------------------------------
+
+
+def _markdown(df: pd.DataFrame) -> str:
+    cells = [[str(v).replace("|", "\\|") for v in row] for row in df.itertuples(index=False)]
+    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
+
+
+_LATEX_ESCAPES = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "Δ": r"$\Delta$",
+    "—": "--",
+    "–": "--",
+    "≈": r"$\approx$",
+    "≥": r"$\geq$",
+    "≤": r"$\leq$",
+    "±": r"$\pm$",
+    "ψ": r"$\psi$",
+    "α": r"$\alpha$",
+}
+
+
+def _tex_escape(text: str) -> str:
+    return "".join(_LATEX_ESCAPES.get(ch, ch) for ch in str(text))
+
+
+def _latex(df: pd.DataFrame, caption: str, label: str, axis_rows: bool) -> str:
+    """A booktabs table; with axis_rows, an `Axis` column becomes a group heading row per axis."""
+    columns = [c for c in df.columns if not (axis_rows and c == "Axis")]
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\scriptsize",
+        r"\begin{tabular}{l" + "c" * (len(columns) - 1) + "}",
+        r"\toprule",
+        " & ".join(_tex_escape(c) for c in columns) + r" \\",
+        r"\midrule",
+    ]
+    previous = None
+    for i, row in df.iterrows():
+        if axis_rows and row["Axis"] != previous:
+            if i:
+                lines.append(r"\midrule")
+            heading = _tex_escape(row["Axis"].replace("_", " "))
+            lines.append(rf"\multicolumn{{{len(columns)}}}{{l}}{{\textit{{{heading}}}}} \\")
+            previous = row["Axis"]
+        lines.append(" & ".join(_tex_escape(row[c]) for c in columns) + r" \\")
+    lines += [
+        r"\bottomrule",
+        r"\end{tabular}",
+        rf"\caption{{{_tex_escape(caption)}}}",
+        rf"\label{{{label}}}",
+        r"\end{table}",
+    ]
+    return "\n".join(lines)
+
+
+LEGEND = (
+    "Cells: success % [95 % Wilson interval] n=valid episodes, err=episodes that ended in an "
+    "error (shown, not counted as failures). In-domain avg pools the in-domain episodes; Total "
+    "pools every perturbed episode. Δ: paired difference vs the `default` run over matched "
+    "episodes (same variant, arm and seed) [Newcombe 95 % interval], exact McNemar p; * marks "
+    "p < 0.05. vs blind: the same paired comparison against the `blind` control (no images); "
+    "(≈ blind) marks a run whose in-domain success is not significantly above it. Clean: the "
+    "clean twin of every perturbed episode (matched control arm)."
+)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    atomic_write_text(path, text)
+
+
+@dataclass
+class WrittenTable:
+    """Files written by write_table."""
+
+    markdown: Path
+    csv: Path
+    latex: Path
+    plots: list[Path]
+
+
+def write_table(
+    table: AblationTable, out_dir: str | os.PathLike[str], reference: bool = False
+) -> WrittenTable:
+    """Writes `<out>/ablation_table.{md,csv,tex}` and the PNG figures (per category, per level,
+    forest of the Δ vs default); returns their paths. Notes that belong to a section (power, the
+    runs marked ≈ blind) are printed under it and in the LaTeX caption, the others on top."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    main, clean = main_frame(table), display_frame(table, "clean")
+    ref = reference_frame(table) if reference else None
+    under = {section: table.section_notes.get(section, []) for section in ("perturbed", "clean")}
+    general = [n for n in table.notes if not any(n in notes for notes in under.values())]
+    md = [f"# Ablation table (suite {table.suite_hash})", "", LEGEND, ""]
+    md += [f"> note: {n}" for n in general] + ([""] if general else [])
+    md += ["## Success under perturbation", "", _markdown(main), ""]
+    md += [f"- {n}" for n in under["perturbed"]] + ([""] if under["perturbed"] else [])
+    md += ["## Matched clean control arm", "", _markdown(clean), ""]
+    md += [f"- {n}" for n in under["clean"]] + ([""] if under["clean"] else [])
+    tex = ["% requires \\usepackage{booktabs}"]
+    tex.append(
+        _latex(
+            main,
+            " ".join([f"Ablation table, suite {table.suite_hash}. {LEGEND}", *under["perturbed"]]),
+            "tab:ablation",
+            axis_rows=True,
+        )
+    )
+    tex.append(
+        _latex(
+            clean,
+            " ".join(
+                [
+                    "Matched clean control arm: the clean twin of every perturbed episode.",
+                    *under["clean"],
+                ]
+            ),
+            "tab:ablation-clean",
+            axis_rows=True,
+        )
+    )
+    if ref is not None:
+        title = f"Beside published figures — {REFERENCE_LABEL}"
+        md += [
+            f"## {title}",
+            "",
+            "Columns `published` are the ARPS report's LIBERO (in-domain "
+            "average) and LIBERO-Plus figures; they are not measurements of this project.",
+            "",
+            _markdown(ref),
+            "",
+        ]
+        tex.append(
+            _latex(
+                ref,
+                f"Ours beside the {REFERENCE_LABEL}.",
+                "tab:ablation-published",
+                axis_rows=False,
+            )
+        )
+    paths = WrittenTable(
+        out / "ablation_table.md", out / "ablation_table.csv", out / "ablation_table.tex", []
+    )
+    _atomic_write(paths.markdown, "\n".join(md))
+    _atomic_write(paths.latex, "\n\n".join(tex) + "\n")
+    _atomic_write(paths.csv, tidy_frame(table, reference).to_csv(index=False))
+    paths.plots = [
+        plot_categories(table, out / "ablation_categories.png"),
+        plot_levels(table, out / "ablation_levels.png"),
+        plot_forest(table, out / "ablation_forest.png"),
+    ]
+    return paths
+
+
+@dataclass
+class TableReport:
+    """The table and the files written for it (what the `table` command reports)."""
+
+    table: AblationTable
+    written: WrittenTable
+    reference: bool
+
+    def summary_lines(self) -> list[str]:
+        """A compact terminal summary: in-domain average, Total, their Δ, notes and files."""
+        main = main_frame(self.table)
+        keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", BLIND_COLUMNS["in_domain"]]
+        keep += ["Total", "Δ Total", BLIND_COLUMNS["perturbed"]]
+        lines = _markdown(main[[c for c in keep if c in main.columns]]).splitlines()
+        if self.reference:
+            ref = reference_frame(self.table)[
+                ["Run", "Published row", "Total ours", "Total published"]
+            ]
+            lines += ["", f"Total beside the {REFERENCE_LABEL}:"]
+            lines += _markdown(ref).splitlines()
+        lines += [f"note: {n}" for n in self.table.notes]
+        w = self.written
+        lines += ["wrote " + ", ".join(str(p) for p in (w.markdown, w.csv, w.latex, *w.plots))]
+        return lines
+
+
+def make_table(
+    results_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str] | None = None,
+    reference: bool = False,
+    suite_hash: str | None = None,
+) -> TableReport:
+    """build_table + write_table over the store in results_dir (the `table` command); out_dir
+    defaults to results_dir."""
+    store = Store(results_dir, create=False)
+    table = build_table(store, suite_hash=suite_hash)
+    written = write_table(table, out_dir if out_dir is not None else results_dir, reference)
+    return TableReport(table, written, reference)
