@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from spec_checks import assert_spec_refused, eval_args
 
 import bench.evaluation.evaluate as evaluate_module
 from bench.cli import main
@@ -21,11 +22,6 @@ from bench.store import DB_NAME, Store
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "suites" / "quick.yaml"
 SPEC = "example_policy:make_policy?speed=0.5"
-
-
-def eval_args(policy: str, results: Path) -> list[str]:
-    return ["eval", "suites/quick.yaml", "--policy", policy, "--category", "in_domain",
-            "--task", "PushCube-v1", "--results", str(results)]  # fmt: skip
 
 
 @pytest.fixture(autouse=True)
@@ -61,11 +57,7 @@ MALFORMED = [
 def test_malformed_import_specs_exit_2_naming_the_spec(
     spec: str, problem: str, tmp_path: Path, capsys
 ) -> None:
-    assert main(eval_args(spec, tmp_path)) == 2
-    captured = capsys.readouterr()
-    assert captured.err.startswith(f"error: policy {spec!r}: "), captured.err
-    assert problem in captured.err and captured.err.count("\n") == 1, captured.err
-    assert not (tmp_path / DB_NAME).exists()
+    assert_spec_refused(spec, problem, tmp_path, capsys)
 
 
 def test_identity_holds_the_canonical_spec_and_the_weights_hash(quick_suite) -> None:

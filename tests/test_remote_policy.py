@@ -20,6 +20,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+from spec_checks import assert_spec_refused, eval_args
 from websockets.sync.server import ServerConnection, serve
 
 from bench.cli import main
@@ -149,11 +150,7 @@ MALFORMED = [
 def test_malformed_ws_specs_exit_2_naming_the_spec(
     spec: str, problem: str, tmp_path: Path, capsys
 ) -> None:
-    args = ["eval", "suites/quick.yaml", "--policy", spec, "--results", str(tmp_path)]
-    assert main(args) == 2
-    err = capsys.readouterr().err
-    assert err.startswith(f"error: policy {spec!r}: ") and problem in err, err
-    assert err.count("\n") == 1 and not (tmp_path / DB_NAME).exists()
+    assert_spec_refused(spec, problem, tmp_path, capsys)
 
 
 def test_an_unreachable_server_exits_2_before_anything_is_written(tmp_path: Path, capsys) -> None:
@@ -319,11 +316,6 @@ def test_episodes_carry_the_task_seed_and_reset(quick_suite) -> None:
 
 
 # -- evaluations through the CLI ---------------------------------------------------------------
-
-
-def eval_args(spec: str, results: Path) -> list[str]:
-    return ["eval", "suites/quick.yaml", "--policy", spec, "--category", "in_domain",
-            "--task", "PushCube-v1", "--results", str(results)]  # fmt: skip
 
 
 def test_eval_through_a_policy_server_records_a_run(tmp_path: Path, capsys) -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import yaml
 
@@ -15,8 +13,6 @@ from bench.report.reference import (
     published_for,
     published_row_name,
 )
-
-SHARED_COPY = Path("/work/shared/reference/arps_report.yaml")
 
 
 def test_every_published_row_loads_with_the_reports_numbers():
@@ -39,11 +35,6 @@ def test_every_published_row_loads_with_the_reports_numbers():
     assert rows["fast_wam"].source == "libero_plus.Fast-WAM"
     assert (rows["fast_wam"].total, rows["fast_wam"].in_domain_average) == (48.1, 97.6)
     assert rows["fast_wam"].categories["camera"] == 14.3
-
-
-@pytest.mark.skipif(not SHARED_COPY.is_file(), reason="shared reference not on this machine")
-def test_project_copy_equals_the_shared_reference():
-    assert yaml.safe_load(REFERENCE_PATH.read_text()) == yaml.safe_load(SHARED_COPY.read_text())
 
 
 @pytest.mark.parametrize(

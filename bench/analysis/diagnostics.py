@@ -1,6 +1,6 @@
 """The report's Section 3 representation diagnostics, for any set of teachers side by side.
 
-Protocol (DESIGN.md): 2,048 samples at evenly spaced indices over every (episode, t) of the
+Protocol: 2,048 samples at evenly spaced indices over every (episode, t) of the
 training windows (fewer when the dataset has fewer; the output says so), the 32-step action chunk
 and the future fields past an episode's end clamped as in training; a 60/20/20 split by episode;
 ridge with lambda from a 17-point log grid (1e-4..1e4 teacher -> action, 1e-3..1e5 spatial and

@@ -220,26 +220,12 @@ def _dot_panel(
     ax: plt.Axes, table: AblationTable, panel: pd.DataFrame, rows: list[Row], styles: dict
 ) -> None:
     """One category: a point with its Wilson whisker per run row."""
-    by_run = panel.set_index("run_id")
-    for row in rows:
-        if row.run_id is None or row.run_id not in by_run.index:
-            continue
-        cell = by_run.loc[row.run_id]
+    for row, cell in _run_rows(panel, rows):
         if cell["n_valid"] == 0:
             continue
-        err = _whiskers(cell["rate"], cell["ci_low"], cell["ci_high"])
-        style = styles[row.run_id]
-        ax.errorbar(
-            [100 * cell["rate"]],
-            [row.y],
-            xerr=err,
-            fmt=style.marker,
-            color=style.colour,
-            markersize=5,
-            elinewidth=1.2,
-            capsize=2,
-            zorder=3,
-        )
+        whiskers = (cell["rate"], cell["ci_low"], cell["ci_high"])
+        _interval_point(ax, row.y, whiskers, styles[row.run_id], markersize=5, elinewidth=1.2,
+                        capsize=2)  # fmt: skip
     _reference_lines(ax, table, panel)
     ax.set_xlim(-3, 103)
     ax.set_xticks([0, 50, 100])
@@ -402,30 +388,33 @@ def _forest_limits(deltas: pd.DataFrame) -> tuple[float, float]:
     return float(10 * np.floor((low - 3) / 10)), float(10 * np.ceil((high + 3) / 10))
 
 
+def _run_rows(frame: pd.DataFrame, rows: list[Row]) -> Iterator[tuple[Row, pd.Series]]:
+    """(row, its run's line of `frame`) for every row of a run that `frame` has."""
+    by_run = frame.set_index("run_id")
+    for row in rows:
+        if row.run_id is not None and row.run_id in by_run.index:
+            yield row, by_run.loc[row.run_id]
+
+
+def _interval_point(
+    ax: plt.Axes, y: float, whiskers: tuple[float, float, float], style: RunStyle, **kw: Any
+) -> None:
+    """A run's point at 100 x value with its (low, high) interval as a horizontal whisker."""
+    value, low, high = whiskers
+    ax.errorbar([100 * value], [y], xerr=_whiskers(value, low, high), fmt=style.marker,
+                color=style.colour, zorder=3, **kw)  # fmt: skip
+
+
 def _forest_panel(ax: plt.Axes, deltas: pd.DataFrame, rows: list[Row], styles: dict) -> None:
     """One column: each run's Δ vs the default with its Newcombe whisker; filled when p < 0.05."""
-    by_run = deltas.set_index("run_id")
-    for row in rows:
-        if row.run_id is None or row.run_id not in by_run.index:
-            continue
-        d = by_run.loc[row.run_id]
+    for row, d in _run_rows(deltas, rows):
         if not d["n_pairs"]:
             continue
         style = styles[row.run_id]
-        err = _whiskers(d["delta"], d["delta_ci_low"], d["delta_ci_high"])
         face = style.colour if d["significant"] else "white"
-        ax.errorbar(
-            [100 * d["delta"]],
-            [row.y],
-            xerr=err,
-            fmt=style.marker,
-            color=style.colour,
-            markersize=6,
-            markerfacecolor=face,
-            elinewidth=1.4,
-            capsize=2.5,
-            zorder=3,
-        )
+        whiskers = (d["delta"], d["delta_ci_low"], d["delta_ci_high"])
+        _interval_point(ax, row.y, whiskers, style, markersize=6, markerfacecolor=face,
+                        elinewidth=1.4, capsize=2.5)  # fmt: skip
     ax.axvline(0, color="black", linewidth=1.0, zorder=2)
     ax.grid(True, axis="x")
 
