@@ -154,3 +154,21 @@ def test_import_spec_in_spawned_workers(tmp_path: Path) -> None:
 def test_the_documented_example_is_the_tested_one() -> None:
     example = (ROOT / "tests" / "example_policy.py").read_text()
     assert example.strip() in (ROOT / "docs" / "policies.md").read_text()
+
+
+def test_retry_errors_reevaluates_only_the_failed_episodes(tmp_path: Path, capsys) -> None:
+    flag = tmp_path / "server_down"
+    flag.touch()
+    spec = f"policy_fakes:failing_while?flag={flag}"
+    args = [*eval_args(spec, tmp_path / "results"), "--name", "flaky"]
+    assert main(args) == 0
+    store = Store(tmp_path / "results")
+    first = store.episodes_df()
+    assert len(first) == 4 and first["error"].notna().all()
+    flag.unlink()
+    assert main(args) == 0  # a plain rerun: every episode is recorded, nothing is redone
+    assert store.episodes_df()["error"].notna().all()
+    assert main([*args, "--retry-errors"]) == 0
+    again = store.episodes_df()
+    assert len(again) == 4 and again["error"].isna().all()
+    assert sorted(again["variant_id"]) == sorted(first["variant_id"])

@@ -43,6 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-clean-arm", action="store_true", help="skip the clean twin of every perturbed variant"
     )
+    p.add_argument(
+        "--retry-errors",
+        action="store_true",
+        help="evaluate again the recorded episodes that ended in an error (a policy server that "
+        "went away, a crash); their records are replaced",
+    )
     p.set_defaults(func=cmd_eval)
 
 
@@ -64,6 +70,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         clean_arm=not args.no_clean_arm,
         replan=args.replan,
         device=args.device,
+        retry_errors=args.retry_errors,
     )
     df = Store(args.results).episodes_df([run_id])
     ok = int(df["success"].eq(1).sum())  # an error's success is NA (every episode may be one)

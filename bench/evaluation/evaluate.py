@@ -131,6 +131,7 @@ def evaluate(
     progress: bool = True,
     replan: int = 8,
     device: str = "cpu",
+    retry_errors: bool = False,
 ) -> str:
     """Evaluates `policy_spec` on a suite; returns run_id.
 
@@ -140,7 +141,9 @@ def evaluate(
     `config["axis"]`); the policy's identity (for an import spec: the spec and the object's
     `weights_hash`), the replan interval and the episode selection are added to it so that a
     different policy or protocol is a different run. `device` (cpu, cuda or auto) is where a
-    checkpoint policy runs in every worker; it is not part of the run's identity.
+    checkpoint policy runs in every worker; it is not part of the run's identity. A rerun
+    evaluates only the episodes not yet recorded; with `retry_errors`, also those recorded with
+    an error (their records are replaced).
     """
     device = resolve_device(device)
     suite = load_suite(suite_path)
@@ -156,7 +159,7 @@ def evaluate(
         "clean_arm": clean_arm,
     }
     run_id = store.ensure_run(name, run_config, policy_spec, suite.path, suite.raw_hash)
-    done = store.recorded_keys(run_id)
+    done = store.recorded_keys(run_id, include_errors=not retry_errors)
     todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
     store.set_status(run_id, "running")
     try:
