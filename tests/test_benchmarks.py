@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 from bench.benchmarks.sim import _steady_rate
 
@@ -20,3 +21,18 @@ def test_steady_rate_counts_from_the_moment_every_worker_is_warm() -> None:
     rate = _steady_rate(_stamps([30, 31, 32, 33, 34]), workers=2)
     assert rate == 3600 * 3 / 3
     assert math.isnan(_steady_rate(_stamps([5, 6]), workers=2))
+
+
+def test_eval_profile_accounts_for_the_sampled_episodes() -> None:
+    """On the real simulator: the sampled episodes' steps are all timed as physics steps, an
+    image-free policy renders nothing, and the projection scales the sample to the suite."""
+    from bench.benchmarks.sim import eval_profile
+
+    quick = Path(__file__).resolve().parents[1] / "suites" / "quick.yaml"
+    r = eval_profile(str(quick), "random", episodes=4, replan=8, workers=2)
+    assert r["episodes"] == 4 and r["suite_episodes"] > 4
+    assert r["counts"]["physics step"] == r["steps"] > 0
+    assert "render (2 cameras)" not in r["counts"]  # the random policy needs no images
+    assert r["counts"]["policy query"] >= r["steps"] / 8
+    per_episode = r["episode_s"]
+    assert r["projected_s"] == r["suite_episodes"] * per_episode / 2 + r["start_up_s"]

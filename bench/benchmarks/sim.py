@@ -5,6 +5,8 @@
 - harness: an evaluation through the store vs a bare loop of the same steps, renders and calls.
 - workers: episodes/hour of the evaluation with 1 and 2 worker processes.
 - collect: demos/minute per task with 1 and 2 collection workers, and MB per 100 demos.
+- eval-profile: where an evaluation's time goes (scene builds, resets, renders, policy queries,
+  physics) on an evenly spaced sample of a suite's episodes, and the whole suite's projected time.
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ from typing import Any
 import numpy as np
 
 from bench.data.collect import collect
+from bench.data.splits import evenly_spaced
 from bench.evaluation.evaluate import evaluate, plan_episodes
 from bench.policies.expert import ExpertPolicy
 from bench.policies.protocol import Observation
-from bench.policies.specs import RandomPolicy
+from bench.policies.specs import RandomPolicy, load_policy
 from bench.sim.env import EnvPool, SuiteEnv
 from bench.sim.rollout import run_episode
 from bench.store import Store
@@ -330,3 +333,85 @@ def collection_rates(
                 shutil.rmtree(tmp, ignore_errors=True)
         rows.append(row)
     return rows
+
+
+class _PhaseClock:
+    """Wall time per phase, summed: instance methods are wrapped, nothing else changes."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+
+    def wrap(self, obj: Any, method: str, phase: Any) -> None:
+        inner = getattr(obj, method)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            name = phase(*args) if callable(phase) else phase
+            start = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+                self.counts[name] = self.counts.get(name, 0) + 1
+
+        setattr(obj, method, timed)
+
+
+def _timed_env(pool: EnvPool, task: str, clock: _PhaseClock) -> SuiteEnv:
+    """The pool's env of `task` (built and timed on first use) with its phases timed."""
+    if task in pool._envs:
+        return pool._envs[task]
+    start = time.perf_counter()
+    env = pool.get(task)
+    clock.seconds["make scene"] = clock.seconds.get("make scene", 0.0) + time.perf_counter() - start
+    clock.counts["make scene"] = clock.counts.get("make scene", 0) + 1
+    rebuild = lambda variant: (  # noqa: E731 - the phase a reset falls in
+        "reset (scene rebuilt)" if _scene_changes(env, variant) else "reset"
+    )
+    clock.wrap(env, "reset", rebuild)
+    clock.wrap(env, "render", "render (2 cameras)")
+    clock.wrap(env, "step", "physics step")
+    return env
+
+
+def _scene_changes(env: SuiteEnv, variant: Variant) -> bool:
+    from bench.sim.env import _scene_key
+
+    return _scene_key(variant) != env._built_scene_key
+
+
+def eval_profile(
+    suite_path: str, policy_spec: str, episodes: int = 40, replan: int = 8, workers: int = 2
+) -> dict[str, Any]:
+    """Runs an evenly spaced sample of the suite's planned episodes (every arm, in plan order) in
+    this process and times each phase; projects the whole suite on `workers` processes."""
+    suite = load_suite(suite_path)
+    jobs = plan_episodes(suite)
+    sample = evenly_spaced(jobs, episodes)
+    clock = _PhaseClock()
+    start = time.perf_counter()
+    policy = load_policy(policy_spec, suite)
+    clock.seconds["load policy"], clock.counts["load policy"] = time.perf_counter() - start, 1
+    clock.wrap(policy, "act", "policy query")
+    pool, steps, wall = EnvPool(suite), 0, 0.0
+    try:
+        for variant, arm in sample:
+            env = _timed_env(pool, variant.task, clock)
+            played = variant.clean_twin() if arm == "clean" else variant
+            out = run_episode(env, policy, played, replan=replan, arm=arm)
+            steps, wall = steps + out.steps, wall + out.wall_s
+    finally:
+        pool.close()
+    once = clock.seconds.get("make scene", 0.0) + clock.seconds["load policy"]
+    per_episode = wall / len(sample)
+    return {
+        "suite_episodes": len(jobs),
+        "episodes": len(sample),
+        "steps": steps,
+        "seconds": dict(clock.seconds),
+        "counts": dict(clock.counts),
+        "episode_s": per_episode,
+        "start_up_s": once,
+        "projected_s": len(jobs) * per_episode / workers + once,
+        "workers": workers,
+    }

@@ -162,6 +162,37 @@ def _collect_run(args: argparse.Namespace) -> list[str]:
     ]
 
 
+def _profile_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", default="suites/quick.yaml", help="suite YAML file")
+    parser.add_argument("--policy", default="random", help="policy spec (as eval --policy)")
+    parser.add_argument("--episodes", type=int, default=24, help="episodes sampled from the plan")
+    parser.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
+    parser.add_argument("--workers", type=int, default=2, help="workers of the projection")
+
+
+def _profile_run(args: argparse.Namespace) -> list[str]:
+    from bench.benchmarks.sim import eval_profile
+
+    r = eval_profile(args.suite, args.policy, args.episodes, args.replan, args.workers)
+    total = sum(r["seconds"].values())
+    lines = [
+        f"eval-profile: {r['episodes']} of the suite's {r['suite_episodes']} episodes "
+        f"({r['steps']} steps), {r['episode_s']:.2f} s per episode in one process"
+    ]
+    for phase, seconds in sorted(r["seconds"].items(), key=lambda kv: -kv[1]):
+        count = r["counts"][phase]
+        lines.append(
+            f"eval-profile:   {phase:<22} {seconds:7.1f} s  {100 * seconds / total:5.1f} %  "
+            f"({count} x {1000 * seconds / count:.1f} ms)"
+        )
+    lines.append(
+        f"eval-profile: whole suite on {r['workers']} workers ~ {r['projected_s'] / 60:.0f} min "
+        f"({r['suite_episodes']} episodes x {r['episode_s']:.2f} s / {r['workers']} + "
+        f"{r['start_up_s']:.0f} s start-up; a projection, not a measurement)"
+    )
+    return lines
+
+
 BENCHMARKS: list[Benchmark] = [
     Benchmark(
         "table",
@@ -193,6 +224,12 @@ BENCHMARKS: list[Benchmark] = [
         "demos/min per task with 1 and 2 workers, MB per 100 demos",
         _collect_arguments,
         _collect_run,
+    ),
+    Benchmark(
+        "eval-profile",
+        "where an evaluation's time goes (scene builds, resets, renders, policy queries, physics)",
+        _profile_arguments,
+        _profile_run,
     ),
 ]
 
