@@ -13,6 +13,7 @@ from bench.core.vocabulary import (
     CHUNK,
     FUTURE_TARGETS,
     INTERFACES,
+    PROPRIO_DIM,
     STATE_LOSSES,
     STEMS,
     VIEWS,
@@ -126,7 +127,7 @@ class PolicyConfig:
     """Actions per predicted chunk."""
     action_dim: int = 4
     """A, the action width (pd_ee_delta_pos: dx, dy, dz, gripper)."""
-    proprio_dim: int = 18
+    proprio_dim: int = PROPRIO_DIM
     """P, the proprio width: robot state (15) and the task's observed goal position (3)."""
     flow_prediction: str = "x0"
     """What both flow-matching networks output: `x0` (the clean action chunk / future latents,

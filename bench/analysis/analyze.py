@@ -27,6 +27,7 @@ from bench.analysis.invariance import scene_variants
 from bench.analysis.neighbours import draw_samples
 from bench.analysis.states import encode, state_rms
 from bench.core.errors import UserError
+from bench.core.files import atomic_write_text
 from bench.policies.checkpoint import CheckpointPolicy
 from bench.sim.env import EnvPool
 from bench.suite import load_suite
@@ -180,7 +181,7 @@ def _write(
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     written = [
-        output.write_text(out / "state_analyses.md", output.markdown(df, header)),
+        atomic_write_text(out / "state_analyses.md", output.markdown(df, header)),
         output.write_csv(out / "state_analyses.csv", df),
     ]
     if episodes is not None:

@@ -83,13 +83,8 @@ def _cell(r: Any) -> str:
     return f"{r.value:.4g} (n={r.n})"
 
 
-def write_text(path: Path, text: str) -> Path:
-    atomic_write_text(path, text)
-    return path
-
-
 def write_csv(path: Path, df: pd.DataFrame) -> Path:
-    return write_text(path, df.to_csv(index=False))
+    return atomic_write_text(path, df.to_csv(index=False))
 
 
 def plot_neighbours(df: pd.DataFrame, path: Path) -> Path:

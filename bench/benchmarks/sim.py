@@ -342,6 +342,10 @@ class _PhaseClock:
         self.seconds: dict[str, float] = {}
         self.counts: dict[str, int] = {}
 
+    def add(self, phase: str, seconds: float) -> None:
+        self.seconds[phase] = self.seconds.get(phase, 0.0) + seconds
+        self.counts[phase] = self.counts.get(phase, 0) + 1
+
     def wrap(self, obj: Any, method: str, phase: Any) -> None:
         inner = getattr(obj, method)
 
@@ -351,33 +355,23 @@ class _PhaseClock:
             try:
                 return inner(*args, **kwargs)
             finally:
-                self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
-                self.counts[name] = self.counts.get(name, 0) + 1
+                self.add(name, time.perf_counter() - start)
 
         setattr(obj, method, timed)
 
 
 def _timed_env(pool: EnvPool, task: str, clock: _PhaseClock) -> SuiteEnv:
-    """The pool's env of `task` (built and timed on first use) with its phases timed."""
-    if task in pool._envs:
-        return pool._envs[task]
+    """The pool's (new) env of `task`, its build timed and its reset, render and step wrapped."""
     start = time.perf_counter()
     env = pool.get(task)
-    clock.seconds["make scene"] = clock.seconds.get("make scene", 0.0) + time.perf_counter() - start
-    clock.counts["make scene"] = clock.counts.get("make scene", 0) + 1
+    clock.add("make scene", time.perf_counter() - start)
     rebuild = lambda variant: (  # noqa: E731 - the phase a reset falls in
-        "reset (scene rebuilt)" if _scene_changes(env, variant) else "reset"
+        "reset (scene rebuilt)" if env.rebuilds_scene(variant) else "reset"
     )
     clock.wrap(env, "reset", rebuild)
     clock.wrap(env, "render", "render (2 cameras)")
     clock.wrap(env, "step", "physics step")
     return env
-
-
-def _scene_changes(env: SuiteEnv, variant: Variant) -> bool:
-    from bench.sim.env import _scene_key
-
-    return _scene_key(variant) != env._built_scene_key
 
 
 def eval_profile(
@@ -391,12 +385,14 @@ def eval_profile(
     clock = _PhaseClock()
     start = time.perf_counter()
     policy = load_policy(policy_spec, suite)
-    clock.seconds["load policy"], clock.counts["load policy"] = time.perf_counter() - start, 1
+    clock.add("load policy", time.perf_counter() - start)
     clock.wrap(policy, "act", "policy query")
-    pool, steps, wall = EnvPool(suite), 0, 0.0
+    pool, envs, steps, wall = EnvPool(suite), {}, 0, 0.0
     try:
         for variant, arm in sample:
-            env = _timed_env(pool, variant.task, clock)
+            if variant.task not in envs:
+                envs[variant.task] = _timed_env(pool, variant.task, clock)
+            env = envs[variant.task]
             played = variant.clean_twin() if arm == "clean" else variant
             out = run_episode(env, policy, played, replan=replan, arm=arm)
             steps, wall = steps + out.steps, wall + out.wall_s

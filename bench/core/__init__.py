@@ -3,6 +3,6 @@ helpers, statistics, canonical JSON and atomic writes, code versions, learning-r
 the `--device` option.
 
 Imports only the standard library, numpy and scipy at module level (torch only inside
-`devices` when a device is resolved), so suite parsing and `--dry-run` stay light. Imports no
-other part of `bench`.
+`devices` when a device is resolved), so suite parsing and `--dry-run` stay light. Imports
+nothing of `bench` outside `core` but the package version.
 """

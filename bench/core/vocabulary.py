@@ -24,6 +24,12 @@ VIEWS = ("third_person", "wrist")
 """Camera names, in the order models stack them (third-person left, wrist right)."""
 CHUNK = 32
 """Actions per predicted chunk (the dataset's windows, the models' action horizon)."""
+ROBOT_PROPRIO_DIM = 15
+"""Robot state: arm joints (7), TCP position (3) and quaternion (4), gripper opening (1)."""
+GOAL_OBSERVATION_DIM = 3
+"""The goal position (world frame) where the task observes it, zeros elsewhere."""
+PROPRIO_DIM = ROBOT_PROPRIO_DIM + GOAL_OBSERVATION_DIM
+"""Proprio channels: the robot state, then the observed goal position."""
 
 # -- teachers -----------------------------------------------------------------------------------
 NO_TEACHER = "none"

@@ -10,8 +10,6 @@ import numpy as np
 if TYPE_CHECKING:
     from bench.suite import Suite
 
-PROPRIO_DIM = 18  # robot state (15) + observed goal position (3); see Observation.proprio
-
 
 @dataclass
 class Observation:

@@ -107,10 +107,6 @@ LEGEND = (
 )
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    atomic_write_text(path, text)
-
-
 @dataclass
 class WrittenTable:
     """Files written by write_table."""
@@ -183,9 +179,9 @@ def write_table(
     paths = WrittenTable(
         out / "ablation_table.md", out / "ablation_table.csv", out / "ablation_table.tex", []
     )
-    _atomic_write(paths.markdown, "\n".join(md))
-    _atomic_write(paths.latex, "\n\n".join(tex) + "\n")
-    _atomic_write(paths.csv, tidy_frame(table, reference).to_csv(index=False))
+    atomic_write_text(paths.markdown, "\n".join(md))
+    atomic_write_text(paths.latex, "\n\n".join(tex) + "\n")
+    atomic_write_text(paths.csv, tidy_frame(table, reference).to_csv(index=False))
     paths.plots = [
         plot_categories(table, out / "ablation_categories.png"),
         plot_levels(table, out / "ablation_levels.png"),

@@ -100,11 +100,15 @@ class SuiteEnv:
         if variant.task != self.task:
             raise ValueError(f"variant {variant.id} is for {variant.task}, not {self.task}")
         self._env.perturbation = {"category": variant.category, "params": variant.params}
-        key = _scene_key(variant)
-        reconfigure = key != self._built_scene_key
+        reconfigure = self.rebuilds_scene(variant)
         self._env.reset(seed=variant.seed, options={"reconfigure": reconfigure})
-        self._built_scene_key = key
+        self._built_scene_key = _scene_key(variant)
         self.variant, self.steps = variant, 0
+
+    def rebuilds_scene(self, variant: Variant) -> bool:
+        """Whether resetting to `variant` rebuilds the scene (its scene-level perturbation
+        differs from what is built, or nothing is built yet)."""
+        return _scene_key(variant) != self._built_scene_key
 
     def step(self, action: np.ndarray) -> StepResult:
         """One physics/control step; renders nothing."""

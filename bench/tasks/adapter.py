@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 
 from bench.core.errors import UserError
+from bench.core.vocabulary import GOAL_OBSERVATION_DIM
 
 Range = tuple[float, float]
-GOAL_OBSERVATION_DIM = 3  # goal position (world frame) appended to the proprio vector
 # x and y ranges on the table (metres, world frame) where distractors may be placed.
 DEFAULT_WORKSPACE: tuple[Range, Range] = ((-0.22, 0.18), (-0.25, 0.25))
 

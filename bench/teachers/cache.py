@@ -25,14 +25,13 @@ import time
 from collections import OrderedDict
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 import bench
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import UserError
-from bench.core.files import atomic_write
+from bench.core.files import atomic_write, atomic_write_json
 from bench.core.vocabulary import MINI_TEACHERS
 from bench.data.episodes import episode_key
 from bench.data.splits import split_files
@@ -69,13 +68,8 @@ def _check_teacher(teacher: str) -> None:
     check_name(teacher)
 
 
-def _write_atomic(path: Path, write: Any) -> None:
-    """Calls write(file object) on a temporary file, then renames it over `path`."""
-    atomic_write(path, write, fsync=True)
-
-
 def _write_json(path: Path, obj: dict) -> None:
-    _write_atomic(path, lambda f: f.write((json.dumps(obj, indent=1) + "\n").encode()))
+    atomic_write_json(path, obj, fsync=True, indent=1)
 
 
 @contextmanager
@@ -143,7 +137,7 @@ def _write_episode(root: Path, key: str, field: np.ndarray, signature: str, iden
     std = np.where(std > STD_FLOOR, std, 1.0)
     standardised = ((field - mean) / std).astype(np.float16)
     field_path, moments_path = _paths(root, key)
-    _write_atomic(field_path, lambda f: np.save(f, standardised))
+    atomic_write(field_path, lambda f: np.save(f, standardised), fsync=True)
     arrays = {
         "mean": mean.astype(np.float32),
         "std": std.astype(np.float32),
@@ -154,7 +148,7 @@ def _write_episode(root: Path, key: str, field: np.ndarray, signature: str, iden
         "teacher_fingerprint": np.str_(ident["teacher_fingerprint"]),
         "code_version": np.str_(ident["code_version"]),
     }
-    _write_atomic(moments_path, lambda f: np.savez(f, **arrays))
+    atomic_write(moments_path, lambda f: np.savez(f, **arrays), fsync=True)
 
 
 def _train_statistics(root: Path, keys: list[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -363,7 +363,7 @@ def fit(
         "device": device_label(trainer.device),
         "final": log.last,
     }
-    _write_json_atomic(out_dir / "DONE", summary)
+    atomic_write_json(out_dir / "DONE", summary, indent=2)
     return out_dir
 
 
@@ -587,7 +587,7 @@ def _write_config(
         "data": data_info,
         "torch": torch.__version__,
     }
-    _write_json_atomic(out_dir / "config.json", record)
+    atomic_write_json(out_dir / "config.json", record, indent=2)
 
 
 class MetricsLog:
@@ -661,10 +661,6 @@ def _save_atomic(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[st
     cpu = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     with atomic_path(path) as tmp:
         save_file(cpu, str(tmp), metadata)
-
-
-def _write_json_atomic(path: Path, data: Any) -> None:
-    atomic_write_json(path, data, indent=2)
 
 
 def _progress_bar(total: int, start: int, enabled: bool) -> Any:
