@@ -81,18 +81,68 @@ def test_windows_shapes_masks_and_normalisation(quick_dataset) -> None:
     assert item["frames"].shape[:2] == (9, 2) and item["frames"].dtype.is_floating_point is False
     assert item["actions"].shape == (32, 4) and item["action_pad"].shape == (32,)
     assert item["proprio"].shape == (18,) and isinstance(item["instruction"], str)
-    # The last window of an episode: every future frame clamped, almost all actions padded.
+    # The last window of an episode starts one step before the first success; the recorded
+    # hold supervises its tail, the rest is padding (the last action repeated).
+    from bench.data.collect import HOLD_STEPS
+
     i_last = max(i for i, (e, _) in enumerate(train.index) if e == 0)
     last = train[i_last]
-    steps = train.meta["episodes"][f"{train.files[0].parent.name}/{train.files[0].stem}"]
+    key = f"{train.files[0].parent.name}/{train.files[0].stem}"
+    steps, first = train.meta["episodes"][key], train.meta["success_steps"][key]
+    assert last["t"] == first - 1 and steps == first + HOLD_STEPS
     idx, valid = sample_indices(last["t"], steps)
-    assert last["frame_valid"].tolist() == valid.tolist() and not valid[1:].any()
-    assert last["action_pad"].sum() == 31
-    assert np.array_equal(last["actions"][5].numpy(), last["actions"][0].numpy())  # repeated
+    assert last["frame_valid"].tolist() == valid.tolist() and valid[:5].all() and not valid[-1]
+    assert last["action_pad"].tolist() == [False] * (1 + HOLD_STEPS) + [True] * (31 - HOLD_STEPS)
+    assert np.array_equal(last["actions"][-1].numpy(), last["actions"][HOLD_STEPS].numpy())
     # Proprio is z-scored with training statistics.
     all_p = np.stack([train[i]["proprio"].numpy() for i in range(len(train))])
     assert np.abs(all_p.mean(0)).max() < 0.5
     assert val.files and not set(val.files) & set(train.files)  # split by episode
+
+
+def test_demos_hold_still_after_the_first_success_where_success_needs_rest(
+    quick_dataset, quick_suite
+) -> None:
+    """PickCube's success needs a still robot: after the expert's first success the robot holds
+    still (no motion, gripper unchanged) for `hold_steps` recorded steps, so the chunks that
+    reach past the success are supervised. PushCube's success is crossed in motion: its demos
+    end at the first success."""
+    from bench.data.collect import HOLD_STEPS
+
+    assert load_meta(quick_dataset)["hold_steps"] == HOLD_STEPS
+    seen = set()
+    for path in episode_files(quick_dataset):
+        ep = read_episode(path, images=False)
+        task, first, actions = ep["attrs"]["task"], int(ep["attrs"]["success_step"]), ep["actions"]
+        rest = quick_suite.tasks[task].adapter.success_at_rest
+        assert rest == (task == "PickCube-v1")
+        assert actions.shape[0] == first + (HOLD_STEPS if rest else 0)
+        held = actions[first:]
+        assert np.all(held[:, :3] == 0) and np.all(held[:, 3] == actions[first - 1, 3])
+        assert np.abs(actions[:first, :3]).max() > 0.1  # the expert's own motion before it
+        assert ep["attrs"]["success_held"]  # still at the goal: still solved
+        seen.add(task)
+    assert seen == {"PickCube-v1", "PushCube-v1"}
+
+
+def test_collect_refuses_to_mix_hold_steps(quick_dataset, tmp_path: Path) -> None:
+    from bench.core.errors import UserError
+
+    one = episode_files(quick_dataset)[0]
+    (tmp_path / one.parent.name).mkdir()
+    (tmp_path / one.parent.name / one.name).write_bytes(one.read_bytes())
+    with pytest.raises(UserError, match="hold_steps=16.*asks for 0"):
+        collect(ROOT / "suites" / "quick.yaml", 3, tmp_path, progress=False, hold_steps=0)
+    with pytest.raises(UserError, match="hold_steps: expected an integer >= 0"):
+        collect(ROOT / "suites" / "quick.yaml", 3, tmp_path, progress=False, hold_steps=-1)
+
+
+def test_hold_action_is_the_controllers_stay_put() -> None:
+    from bench.data.collect import hold_action
+
+    last = np.array([0.3, -0.2, 0.1, -1.0], np.float32)
+    assert hold_action("pd_ee_delta_pos", last).tolist() == [0.0, 0.0, 0.0, -1.0]
+    assert hold_action("pd_joint_pos", last).tolist() == last.tolist()
 
 
 def test_split_is_by_episode(quick_dataset) -> None:

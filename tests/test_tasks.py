@@ -56,6 +56,21 @@ def test_registry_holds_eight_tasks_each_with_an_expert() -> None:
         get_adapter("OpenDoor-v9")
 
 
+def test_success_at_rest_is_set_where_maniskill_success_needs_stillness() -> None:
+    """`success_at_rest` (a recorded hold after the success) matches ManiSkill's own evaluate():
+    True exactly where it checks that the robot or the object is static."""
+    import inspect
+
+    import mani_skill.envs  # noqa: F401  - registers the tasks
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    for task in registered_tasks():
+        source = inspect.getsource(REGISTERED_ENVS[task].cls.evaluate)
+        assert get_adapter(task).success_at_rest == ("is_static(" in source), task
+    assert get_adapter("PickCube-v1").success_at_rest
+    assert not get_adapter("PushCube-v1").success_at_rest
+
+
 def test_shipped_suites_say_what_the_adapters_say() -> None:
     """The instructions of the shipped suites are the adapters' (checked against renders)."""
     for name in ("quick.yaml", "maniskill_plus.yaml", "maniskill_plus_8.yaml"):

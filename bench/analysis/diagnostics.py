@@ -33,7 +33,7 @@ import pandas as pd
 from bench.analysis.ridge import ACTION_GRID, FEATURE_GRID, probe
 from bench.core.errors import UserError
 from bench.core.vocabulary import CHUNK
-from bench.data.episodes import episode_key
+from bench.data.episodes import episode_key, load_meta, window_starts
 from bench.data.splits import evenly_spaced, split_episodes
 from bench.report.reference import REFERENCE_PATH, TEACHER_ALIASES
 from bench.teachers.cache import TeacherCache, build_cache
@@ -77,14 +77,16 @@ def action_chunk(actions: np.ndarray, t: int) -> np.ndarray:
 
 
 def draw_samples(data_dir: Path, count: int = SAMPLES, seed: int = 0) -> Samples:
-    """Evenly spaced samples over every (episode, t) of the training windows (t < T)."""
+    """Evenly spaced samples over every (episode, t) of the training windows (t before the
+    first success, `bench.data.episodes.window_starts`)."""
     files = list_episodes(data_dir)
+    meta = load_meta(data_dir)
     splits = split_episodes([episode_key(p) for p in files], seed)
     pairs, actions = [], {}
     for path in files:
         key = episode_key(path)
         actions[key] = read_actions(path)
-        pairs += [(key, t) for t in range(len(actions[key]))]
+        pairs += [(key, t) for t in range(window_starts(meta, key))]
     if not pairs:
         raise UserError(f"{data_dir}: the episodes have no actions")
     chosen = evenly_spaced(pairs, count)

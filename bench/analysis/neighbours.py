@@ -29,7 +29,7 @@ import numpy as np
 
 from bench.analysis.output import row
 from bench.core.errors import UserError
-from bench.data.episodes import episode_key, load_meta, read_episode
+from bench.data.episodes import episode_key, load_meta, read_episode, window_starts
 from bench.data.splits import evenly_spaced, split_files
 
 HORIZON = 32  # steps of the action chunk whose end-effector path is compared
@@ -75,11 +75,13 @@ def draw_samples(data_dir: str | Path, count: int = SAMPLES) -> NeighbourSamples
     """`count` windows at evenly spaced indices of the val split (all episodes if val is small)."""
     if count < 2:
         raise UserError(f"--samples: expected at least 2, got {count}")
-    lengths = load_meta(data_dir)["episodes"]
+    meta = load_meta(data_dir)
     split, files = "val", split_files(data_dir, "val")
-    if sum(lengths[episode_key(p)] for p in files) < count:
+    if sum(window_starts(meta, episode_key(p)) for p in files) < count:
         split, files = "all", split_files(data_dir, "all")
-    pairs = [(i, t) for i, p in enumerate(files) for t in range(lengths[episode_key(p)])]
+    pairs = [
+        (i, t) for i, p in enumerate(files) for t in range(window_starts(meta, episode_key(p)))
+    ]
     if len({i for i, _ in pairs}) < 2:
         raise UserError(f"{data_dir}: neighbour analysis needs windows of at least 2 episodes")
     chosen = evenly_spaced(pairs, count)

@@ -30,6 +30,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="dataset directory")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--task", action="append", help="only this task (repeatable)")
+    p.add_argument(
+        "--hold-steps",
+        type=int,
+        default=None,
+        help="steps the expert keeps acting (recorded) after its first success, so chunks near "
+        "the end of a demo are supervised (default 16)",
+    )
     p.set_defaults(func=cmd_collect)
 
 
@@ -51,8 +58,11 @@ def cmd_experts(args: argparse.Namespace) -> int:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    from bench.data.collect import collect
+    from bench.data.collect import HOLD_STEPS, collect
 
-    report = collect(args.suite, args.episodes, args.out, workers=args.workers, tasks=args.task)
+    hold = HOLD_STEPS if args.hold_steps is None else args.hold_steps
+    report = collect(
+        args.suite, args.episodes, args.out, workers=args.workers, tasks=args.task, hold_steps=hold
+    )
     print(report.summary())
     return 0

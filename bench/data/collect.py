@@ -5,6 +5,15 @@ so a killed collection never leaves a half-written episode; seeds on which the e
 marked `DIR/<task>/failed_<seed>` and skipped on rerun. `DIR/meta.json` (written last) describes
 the dataset: suite hash, resolution, statistics of the training split, library versions, dataset
 hash. See docs/data.md.
+
+In tasks whose success needs the robot or object at rest (`TaskAdapter.success_at_rest`), the
+robot holds still for `hold_steps` more recorded steps after the expert's first success
+(`hold_action`). Without them the demonstration ends at the first successful step, and every
+action chunk that reaches past it is padding the loss ignores: a policy queried a few steps
+before the goal executes actions nobody taught it and carries the cube through the goal without
+stopping, the commonest PickCube failure. Where success is a threshold crossed in motion
+(PushCube) the demonstration still ends at the crossing: a recorded stop there taught policies
+to stop short of the goal. docs/data.md and docs/models.md have the measurements.
 """
 
 from __future__ import annotations
@@ -33,6 +42,8 @@ from bench.policies.expert import ExpertPolicy
 from bench.policies.protocol import Observation
 from bench.suite import Suite, Variant, load_suite
 from bench.tasks import make_expert
+
+HOLD_STEPS = 16  # two replans of the default `replan` 8
 
 
 @dataclass
@@ -90,7 +101,9 @@ class _Recorder:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(suite_path: str, render_threads: int | None = None) -> None:
+def _init_worker(
+    suite_path: str, render_threads: int | None = None, hold_steps: int = HOLD_STEPS
+) -> None:
     if render_threads is not None:  # before the first scene creates the renderer
         os.environ.setdefault("LP_NUM_THREADS", str(render_threads))
     import torch
@@ -99,7 +112,7 @@ def _init_worker(suite_path: str, render_threads: int | None = None) -> None:
 
     torch.set_num_threads(1)
     suite = load_suite(suite_path)
-    _WORKER.update(suite=suite, pool=EnvPool(suite, depth=True))
+    _WORKER.update(suite=suite, pool=EnvPool(suite, depth=True), hold_steps=hold_steps)
 
 
 def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
@@ -122,6 +135,9 @@ def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
     outcome = run_episode(env, ExpertPolicy(), variant, replan=1, observer=rec)
     if not outcome.success:
         return task, seed, None
+    hold_steps = int(_WORKER["hold_steps"])
+    spec = suite.tasks[task]
+    held = _hold(env, rec, spec.control_mode, hold_steps if spec.adapter.success_at_rest else 0)
     tmp = Path(out_dir) / task / f"ep_{seed}.h5.tmp-{os.getpid()}"
     write_episode(
         tmp,
@@ -131,8 +147,37 @@ def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
         instruction=variant.instruction,
         control_mode=suite.tasks[task].control_mode,
         suite_hash=suite.raw_hash,
+        success_step=outcome.steps,
+        hold_steps=hold_steps,
+        success_held=held,
     )
     return task, seed, str(tmp)
+
+
+def _hold(env: Any, rec: _Recorder, control_mode: str, steps: int) -> bool:
+    """Records `steps` more steps of holding still after the first success; whether the task
+    still counts as solved at the end."""
+    if steps <= 0:
+        return True
+    action = hold_action(control_mode, rec.actions[-1])
+    success = True
+    for _ in range(steps):
+        success = env.step(action).success
+        obs = env.observe(render=True, privileged=True)
+        rec.on_step(len(rec.actions) + 1, obs, action, success)
+    return success
+
+
+def hold_action(control_mode: str, last: np.ndarray) -> np.ndarray:
+    """The controller's "stay where you are": no motion with the gripper as it was for delta
+    controllers (`pd_ee_delta_pos`, `pd_joint_delta_pos`, ...), the last target again for
+    absolute ones. The experts' own continuation is not a hold: a pushing expert keeps pushing
+    a cube that already reached its goal past it."""
+    if "delta" in control_mode:
+        action = np.zeros_like(last)
+        action[-1] = last[-1]
+        return action
+    return np.array(last, copy=True)
 
 
 def write_episode(path: Path, rec: _Recorder, **attrs: Any) -> None:
@@ -161,14 +206,19 @@ def collect(
     workers: int = 1,
     tasks: list[str] | None = None,
     progress: bool = True,
+    hold_steps: int = HOLD_STEPS,
 ) -> CollectReport:
     """Records successful expert demonstrations until each task has `episodes_per_task`.
 
     Resumable: episodes already on disk and seeds already known to fail are skipped; temporary
-    files of an interrupted run are removed. Ends by (re)writing `meta.json`.
+    files of an interrupted run are removed. Ends by (re)writing `meta.json`. A directory
+    recorded with another `hold_steps` is refused rather than mixed.
     """
+    if hold_steps < 0:
+        raise UserError(f"hold_steps: expected an integer >= 0, got {hold_steps}")
     suite = load_suite(suite_path)
     out = Path(out_dir)
+    _check_hold(out, hold_steps)
     tasks = tasks or list(suite.tasks)
     for t in tasks:
         if t not in suite.tasks:
@@ -178,10 +228,24 @@ def collect(
     start = time.perf_counter()
     todo = _plan(out, tasks, episodes_per_task, report)
     if sum(todo.values()):
-        _run_collection(suite, out, todo, workers, progress, report)
+        _run_collection(suite, out, todo, workers, progress, report, hold_steps)
     report.seconds = time.perf_counter() - start
     write_meta(out, suite)
     return report
+
+
+def _check_hold(out: Path, hold_steps: int) -> None:
+    """UserError when episodes already in `out` were recorded with another `hold_steps`."""
+    files = episode_files(out) if out.is_dir() else []
+    if not files:
+        return
+    with h5py.File(files[0], "r") as f:
+        have = int(f.attrs.get("hold_steps", 0))
+    if have != hold_steps:
+        raise UserError(
+            f"{out}: its episodes were recorded with hold_steps={have}, this collection asks "
+            f"for {hold_steps}; collect into a new directory or pass --hold-steps {have}"
+        )
 
 
 def _plan(out: Path, tasks: list[str], n: int, report: CollectReport) -> dict[str, int]:
@@ -215,6 +279,7 @@ def _run_collection(
     workers: int,
     progress: bool,
     report: CollectReport,
+    hold_steps: int,
 ) -> None:
     from tqdm import tqdm
 
@@ -222,7 +287,7 @@ def _run_collection(
     streams = {t: _seed_stream(suite, out, t) for t in todo}
     need = dict(todo)
     if workers <= 1:  # in-process: no spawn cost, same code path per episode
-        _init_worker(str(suite.path))
+        _init_worker(str(suite.path), hold_steps=hold_steps)
         for t in todo:
             while need[t] > 0:
                 task, seed, tmp = _record(t, next(streams[t]), str(out))
@@ -231,7 +296,7 @@ def _run_collection(
         return
     ctx = get_context("spawn")
     # Mesa lavapipe starts a rasteriser thread per core in every worker; share the cores instead.
-    init_args = (str(suite.path), max(1, (os.cpu_count() or 1) // workers))
+    init_args = (str(suite.path), max(1, (os.cpu_count() or 1) // workers), hold_steps)
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=init_args
     ) as pool:
@@ -285,10 +350,16 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
     files = episode_files(out)
     train = split_files(out, "train") or files
     proprio = [read_episode(p, images=False)["proprio"] for p in train]
-    lengths = {
-        episode_key(p): int(read_episode(p, images=False)["actions"].shape[0]) for p in files
-    }
+    lengths, success_steps = {}, {}
+    for p in files:
+        ep = read_episode(p, images=False)
+        lengths[episode_key(p)] = steps = int(ep["actions"].shape[0])
+        success_steps[episode_key(p)] = int(ep["attrs"].get("success_step", steps))
     allp = np.concatenate(proprio) if proprio else np.zeros((1, PROPRIO_DIM), np.float32)
+    hold_steps = 0
+    if files:
+        with h5py.File(files[0], "r") as f:
+            hold_steps = int(f.attrs.get("hold_steps", 0))
     meta = {
         "format_version": FORMAT_VERSION,
         "suite": str(suite.path),
@@ -299,11 +370,13 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
         },
         "resolution": {n: [c.height, c.width] for n, c in suite.cameras.items()},
         "chunk": CHUNK,
+        "hold_steps": hold_steps,
         "action_low": [-1.0] * 4,
         "action_high": [1.0] * 4,
         "proprio_mean": allp.mean(0).tolist(),
         "proprio_std": np.maximum(allp.std(0), 1e-3).tolist(),
         "episodes": lengths,
+        "success_steps": success_steps,
         "dataset_hash": hashlib.sha256(json.dumps(lengths, sort_keys=True).encode()).hexdigest()[
             :16
         ],

@@ -44,3 +44,10 @@ def load_meta(data_dir: str | Path) -> dict[str, Any]:
             f"(perturbation-suite collect SUITE --out {data_dir})"
         )
     return json.loads(path.read_text())
+
+
+def window_starts(meta: dict[str, Any], key: str) -> int:
+    """How many training windows episode `key` has: one per step up to its first success. The
+    hold recorded after the success (docs/data.md) supervises only the tails of earlier chunks,
+    as an evaluation episode ends at its first success; without a hold, every step."""
+    return int(meta.get("success_steps", {}).get(key, meta["episodes"][key]))

@@ -9,7 +9,7 @@ import numpy as np
 
 from bench.core.errors import UserError
 from bench.core.vocabulary import CHUNK, VIEWS
-from bench.data.episodes import episode_key, load_meta, read_episode
+from bench.data.episodes import episode_key, load_meta, read_episode, window_starts
 from bench.data.splits import split_files
 from bench.data.timeline import sample_indices
 from bench.teachers.cache import TeacherCache
@@ -40,7 +40,7 @@ class WindowDataset:
         self.index = [
             (i, t)
             for i, p in enumerate(self.files)
-            for t in range(self.meta["episodes"][episode_key(p)])
+            for t in range(window_starts(self.meta, episode_key(p)))
         ]
 
     def _open_teacher(self, teacher: Any) -> Any:

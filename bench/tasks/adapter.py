@@ -50,6 +50,12 @@ class TaskAdapter:
             three proprio entries; zeros when False). True exactly where ManiSkill's own visual
             observations give it (`_get_obs_extra` returns `goal_pos` / `bin_pos` in every obs
             mode): PickCube's goal is a site drawn only for humans, which no camera sees.
+        success_at_rest: whether the task's success requires the robot or the object to be still
+            (ManiSkill's `evaluate()` includes `is_robot_static` or `is_<obj>_static`). Its
+            demonstrations then record the robot holding still after the first success
+            (`bench.data.collect`, docs/data.md); where success is a threshold crossed in motion
+            (a pushed cube entering its goal) they end at the crossing, because a recorded stop
+            there teaches a policy to stop short.
         solid_goal: whether the goal actor collides (a second cube, a bin): the displaced object
             then keeps clear of it too.
         joint_offsets: (arm joint index, radians) pairs added to the task's initial arm joints,
@@ -69,6 +75,7 @@ class TaskAdapter:
     expert: Callable[[], Any] | None = None
     others: tuple[str, ...] = ()
     goal_observed: bool = False
+    success_at_rest: bool = False
     solid_goal: bool = False
     joint_offsets: tuple[tuple[int, float], ...] = ()
     max_episode_steps: int = 100

@@ -27,6 +27,7 @@ def bank(**styles: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
 
 PICK_CUBE = TaskAdapter(
     env_id="PickCube-v1",
+    success_at_rest=True,
     obj="cube",
     goal="goal_site",
     goal_observed=True,
@@ -119,6 +120,7 @@ PULL_CUBE = TaskAdapter(
 
 STACK_CUBE = TaskAdapter(
     env_id="StackCube-v1",
+    success_at_rest=True,
     obj="cubeA",
     goal="cubeB",
     solid_goal=True,
@@ -150,6 +152,7 @@ STACK_CUBE = TaskAdapter(
 
 PLACE_SPHERE = TaskAdapter(
     env_id="PlaceSphere-v1",
+    success_at_rest=True,
     obj="obj",
     goal="bin",
     goal_observed=True,
@@ -182,6 +185,7 @@ PLACE_SPHERE = TaskAdapter(
 
 STACK_PYRAMID = TaskAdapter(
     env_id="StackPyramid-v1",
+    success_at_rest=True,
     obj="cubeA",
     goal="cubeB",
     others=("cubeC",),
@@ -215,6 +219,7 @@ STACK_PYRAMID = TaskAdapter(
 
 POKE_CUBE = TaskAdapter(
     env_id="PokeCube-v1",
+    success_at_rest=True,
     obj="cube",
     goal="goal_region",
     others=("peg",),
