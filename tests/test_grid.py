@@ -183,6 +183,7 @@ def test_products_combine_axes(tmp_path: Path) -> None:
         ("axes: {}\nseeds: {quick: [-1]}\n", "seeds.quick[0]", "an integer in [0"),
         ("axes: {}\neval: {categories: [camera, weather]}\n", "eval.categories[1]", "one of"),
         ("axes: {}\neval: {worker: 2}\n", "eval.worker", "no unknown key"),
+        ("axes: {}\neval: {replan: 0}\n", "eval.replan", "an integer in [1, 32]"),
         ("axes: {}\ntypo: 1\n", "typo", "no unknown key"),
         ("axes: {}\ntrain: {quick: {steps: 0}}\n", "train.quick.steps", "an integer in [1"),
         ("axes: {}\ntrain: {quick: {width: 8}}\n", "train.quick.width", "no unknown key"),

@@ -98,6 +98,17 @@ def test_keys_follow_code_versions_and_demo_counts(tmp_path: Path) -> None:
     assert {s for s in base if base[s] == more_demos[s]} == {"eval/oracle"}
 
 
+def test_eval_replan_reaches_every_eval_job_and_its_key(tmp_path: Path) -> None:
+    base = graph_of(tmp_path)
+    assert all(j.params["replan"] == 8 for j in base.jobs.values() if j.kind == "eval")
+    replan4 = graph_of(tmp_path, GRID.replace("{{workers: 1}}", "{{workers: 1, replan: 4}}"))
+    assert all(j.params["replan"] == 4 for j in replan4.jobs.values() if j.kind == "eval")
+    before, after = by_slot(base), by_slot(replan4)
+    assert {s for s in before if before[s] != after[s]} == {
+        s for s in before if s.startswith("eval")
+    }
+
+
 def test_only_selects_rows_and_what_they_need(tmp_path: Path) -> None:
     grid = load_grid(write_grid(tmp_path))
     layout = Layout(tmp_path / "w", tmp_path / "r")

@@ -20,6 +20,7 @@ from bench.core.errors import ConfigError, UserError
 from bench.core.schema import Checker, join, read_yaml
 from bench.core.vocabulary import (
     ARCHITECTURES,
+    CHUNK,
     EVAL_CATEGORIES,
     FUTURE_TARGETS,
     INTERFACES,
@@ -115,6 +116,9 @@ class EvalOptions:
     """Perturbation categories to evaluate (None: all of the suite's, plus in-domain)."""
     clean_arm: bool = True
     """Also roll out each perturbed variant's clean twin, for paired comparisons."""
+    replan: int = 8
+    """Actions of each chunk executed before the policy is queried again (LeRobot's
+    `n_action_steps`). Fewer means more closed-loop correction and more rendered queries."""
 
 
 @dataclass(frozen=True)
@@ -411,7 +415,7 @@ def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float]]:
 
 
 def _parse_eval(c: Checker, raw: Any) -> EvalOptions:
-    ev = c.mapping(raw, "eval", optional=("workers", "categories", "clean_arm"))
+    ev = c.mapping(raw, "eval", optional=("workers", "categories", "clean_arm", "replan"))
     categories = ev.get("categories")
     if categories is not None:
         path = "eval.categories"
@@ -422,6 +426,7 @@ def _parse_eval(c: Checker, raw: Any) -> EvalOptions:
         workers=c.integer(ev.get("workers", 1), "eval.workers", 1, 256),
         categories=categories,
         clean_arm=c.boolean(ev.get("clean_arm", True), "eval.clean_arm"),
+        replan=c.integer(ev.get("replan", 8), "eval.replan", 1, CHUNK),
     )
 
 

@@ -357,7 +357,7 @@ def _eval_job(
     inputs = {
         "policy": train.key if train else row.policy, "suite": suite_hash, "name": row.name,
         "axis": row.axis, "seed": seed, "categories": categories, "clean_arm": ev.clean_arm,
-        "code": backend.code_version("eval"),
+        "replan": ev.replan, "code": backend.code_version("eval"),
     }  # fmt: skip
     key = job_key("eval", inputs)
     suffix = "" if seed is None else f" s{seed}"
@@ -373,7 +373,7 @@ def _eval_job(
         params={"suite": str(s.suite.resolve()), "policy": train.output if train else row.policy,
                 "results_dir": str(s.layout.results), "name": row.name, "config": config,
                 "categories": categories, "workers": ev.workers, "clean_arm": ev.clean_arm,
-                "train_ledger": train.ledger_dir if train else None,
+                "replan": ev.replan, "train_ledger": train.ledger_dir if train else None,
                 "train_key": train.key if train else None},
         cpus=ev.workers,
     )  # fmt: skip
