@@ -1,7 +1,9 @@
 # mini: the scale meant to reach the success bar (>= 60 % in-domain on PickCube-v1 and
-# PushCube-v1) in about 45 minutes of training on the 2-core machine. One torch thread: at these
-# sizes a second intra-op thread made a step slower there (29.6 vs 38.0 samples/s), so the second
-# core is left to the orchestrator and evaluation. 3000 steps x 32 windows at ~38 samples/s.
+# PushCube-v1) in about 45 minutes of training on the 2-core machine; on 300 demos per task at
+# 64 px it reaches 74 % PickCube and 98 % PushCube evaluated at `--replan 4` (README).
+# One torch thread: at these sizes a second intra-op thread made a step slower there (29.6 vs
+# 38.0 samples/s), so the second core is left to the orchestrator and evaluation.
+# 3000 steps x 32 windows at ~38 samples/s.
 # lr 1e-3: at 5e-4 x 1,200 steps a policy trained on two tasks fell to 30 % on PushCube where
 # the same network trained on PushCube alone reached 86 % (docs/models.md, "Two tasks at mini").
 description: Small ARPS policy (width 64, 4 video layers, l = 2) trained for ~45 minutes on 2 cores.
