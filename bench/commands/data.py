@@ -34,8 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--hold-steps",
         type=int,
         default=None,
-        help="steps the expert keeps acting (recorded) after its first success, so chunks near "
-        "the end of a demo are supervised (default 16)",
+        help="steps of holding still recorded after the expert's first success, in tasks whose "
+        "success needs rest (PickCube, StackCube, ...), so chunks reaching past it are "
+        "supervised (default 16; docs/data.md)",
     )
     p.set_defaults(func=cmd_collect)
 

@@ -234,14 +234,18 @@ def collect(
     return report
 
 
+def _recorded_hold_steps(files: list[Path]) -> int | None:
+    """The `hold_steps` the episodes were recorded with (0 before holds existed), or None."""
+    if not files:
+        return None
+    with h5py.File(files[0], "r") as f:
+        return int(f.attrs.get("hold_steps", 0))
+
+
 def _check_hold(out: Path, hold_steps: int) -> None:
     """UserError when episodes already in `out` were recorded with another `hold_steps`."""
-    files = episode_files(out) if out.is_dir() else []
-    if not files:
-        return
-    with h5py.File(files[0], "r") as f:
-        have = int(f.attrs.get("hold_steps", 0))
-    if have != hold_steps:
+    have = _recorded_hold_steps(episode_files(out) if out.is_dir() else [])
+    if have is not None and have != hold_steps:
         raise UserError(
             f"{out}: its episodes were recorded with hold_steps={have}, this collection asks "
             f"for {hold_steps}; collect into a new directory or pass --hold-steps {have}"
@@ -356,10 +360,6 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
         lengths[episode_key(p)] = steps = int(ep["actions"].shape[0])
         success_steps[episode_key(p)] = int(ep["attrs"].get("success_step", steps))
     allp = np.concatenate(proprio) if proprio else np.zeros((1, PROPRIO_DIM), np.float32)
-    hold_steps = 0
-    if files:
-        with h5py.File(files[0], "r") as f:
-            hold_steps = int(f.attrs.get("hold_steps", 0))
     meta = {
         "format_version": FORMAT_VERSION,
         "suite": str(suite.path),
@@ -370,7 +370,7 @@ def write_meta(out: Path, suite: Suite) -> dict[str, Any]:
         },
         "resolution": {n: [c.height, c.width] for n, c in suite.cameras.items()},
         "chunk": CHUNK,
-        "hold_steps": hold_steps,
+        "hold_steps": _recorded_hold_steps(files) or 0,
         "action_low": [-1.0] * 4,
         "action_high": [1.0] * 4,
         "proprio_mean": allp.mean(0).tolist(),
