@@ -28,6 +28,7 @@ from bench.analysis.neighbours import draw_samples
 from bench.analysis.states import encode, state_rms
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
+from bench.core.vocabulary import REPLAN
 from bench.policies.checkpoint import CheckpointPolicy
 from bench.sim.env import EnvPool
 from bench.suite import load_suite
@@ -60,7 +61,7 @@ class AnalyzeArgs:
     """Invariance: expert steps before the simulator state is saved and re-rendered."""
     doses: tuple[float, ...] = DOSES
     """Noise intervention: noise scales in units of the state RMS."""
-    replan: int = 8
+    replan: int = REPLAN
     """Noise intervention: actions executed per chunk (as in evaluation)."""
     results: Path | None = None
     """Results store to read each checkpoint's success change per category from (optional)."""

@@ -21,7 +21,7 @@ import pandas as pd
 
 from bench.analysis.output import row
 from bench.analysis.states import StateNoisePolicy
-from bench.core.vocabulary import IN_DOMAIN
+from bench.core.vocabulary import IN_DOMAIN, REPLAN
 from bench.policies.checkpoint import CheckpointPolicy
 from bench.sim.env import EnvPool
 from bench.sim.rollout import run_episode
@@ -91,7 +91,7 @@ def run_noise(
     variants: list[Variant],
     doses: tuple[float, ...],
     pool: EnvPool,
-    replan: int = 8,
+    replan: int = REPLAN,
     echo: Any = print,
 ) -> pd.DataFrame:
     """Every (variant, policy, dose) episode; one row each (EPISODE_COLUMNS)."""

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.core.vocabulary import REPLAN
 from bench.data.collect import collect
 from bench.data.splits import evenly_spaced
 from bench.evaluation.evaluate import evaluate, plan_episodes
@@ -97,7 +98,7 @@ class _EveryFrame:
         pass
 
 
-def render_on_demand(suite_path: str, task: str, episodes: int = 6, replan: int = 8) -> dict:
+def render_on_demand(suite_path: str, task: str, episodes: int = 6, replan: int = REPLAN) -> dict:
     """Episodes/hour with cameras rendered only at queries vs at every step."""
 
     suite = load_suite(suite_path)
@@ -137,7 +138,10 @@ def _expert_plan(env: Any, v: Variant, expert: Any) -> np.ndarray:
 
 
 def harness_overhead(
-    suite_path: str, categories: tuple[str, ...] | None = None, replan: int = 8, repeats: int = 3
+    suite_path: str,
+    categories: tuple[str, ...] | None = None,
+    replan: int = REPLAN,
+    repeats: int = 3,
 ) -> dict:
     """`evaluate()` (plan, policy loading, scenes, rollouts, store writes, eval_info) vs a bare
     loop doing the same resets, steps, renders and policy calls on the same episodes in the same
@@ -375,7 +379,7 @@ def _timed_env(pool: EnvPool, task: str, clock: _PhaseClock) -> SuiteEnv:
 
 
 def eval_profile(
-    suite_path: str, policy_spec: str, episodes: int = 40, replan: int = 8, workers: int = 2
+    suite_path: str, policy_spec: str, episodes: int = 40, replan: int = REPLAN, workers: int = 2
 ) -> dict[str, Any]:
     """Runs an evenly spaced sample of the suite's planned episodes (every arm, in plan order) in
     this process and times each phase; projects the whole suite on `workers` processes."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from bench.core.vocabulary import REPLAN
+
 
 def _names(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
@@ -59,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=(0.0, 0.25, 0.5, 1.0),
         help="noise doses in units of the state RMS (default 0,0.25,0.5,1)",
     )
-    parser.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
+    parser.add_argument("--replan", type=int, default=REPLAN, help="actions executed per chunk")
     parser.add_argument(
         "--results",
         default="results",

@@ -11,6 +11,8 @@ import argparse
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from bench.core.vocabulary import REPLAN
+
 
 @dataclass(frozen=True)
 class Benchmark:
@@ -166,7 +168,7 @@ def _profile_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="suites/quick.yaml", help="suite YAML file")
     parser.add_argument("--policy", default="random", help="policy spec (as eval --policy)")
     parser.add_argument("--episodes", type=int, default=24, help="episodes sampled from the plan")
-    parser.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
+    parser.add_argument("--replan", type=int, default=REPLAN, help="actions executed per chunk")
     parser.add_argument("--workers", type=int, default=2, help="workers of the projection")
 
 

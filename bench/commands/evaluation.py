@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from bench.core.devices import add_device_option
+from bench.core.vocabulary import REPLAN
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--name", help="run name (default: the checkpoint's directory name or module.factory)"
     )
     p.add_argument("--axis", default="adhoc", help="table axis stored with the run")
-    p.add_argument("--replan", type=int, default=8, help="actions executed per chunk")
+    p.add_argument("--replan", type=int, default=REPLAN, help="actions executed per chunk")
     add_device_option(
         p,
         help="torch device of a checkpoint policy, in every worker: cpu (default), cuda, or auto "

@@ -24,6 +24,9 @@ VIEWS = ("third_person", "wrist")
 """Camera names, in the order models stack them (third-person left, wrist right)."""
 CHUNK = 32
 """Actions per predicted chunk (the dataset's windows, the models' action horizon)."""
+REPLAN = 8
+"""Actions of each chunk executed before the policy is queried again, unless a command or grid
+says otherwise (LeRobot's `n_action_steps`)."""
 ROBOT_PROPRIO_DIM = 15
 """Robot state: arm joints (7), TCP position (3) and quaternion (4), gripper opening (1)."""
 GOAL_OBSERVATION_DIM = 3

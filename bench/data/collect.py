@@ -35,7 +35,7 @@ import numpy as np
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
 from bench.core.versions import package_versions
-from bench.core.vocabulary import CHUNK, IN_DOMAIN, PROPRIO_DIM
+from bench.core.vocabulary import CHUNK, IN_DOMAIN, PROPRIO_DIM, REPLAN
 from bench.data.episodes import FORMAT_VERSION, episode_files, episode_key, read_episode
 from bench.data.splits import split_files
 from bench.policies.expert import ExpertPolicy
@@ -43,7 +43,7 @@ from bench.policies.protocol import Observation
 from bench.suite import Suite, Variant, load_suite
 from bench.tasks import make_expert
 
-HOLD_STEPS = 16  # two replans of the default `replan` 8
+HOLD_STEPS = 2 * REPLAN  # two replans at the default
 
 
 @dataclass

@@ -20,7 +20,7 @@ from typing import Any
 
 from bench.core.devices import resolve_device
 from bench.core.errors import UserError
-from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, SCENE_CATEGORIES
+from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, REPLAN, SCENE_CATEGORIES
 from bench.policies.protocol import Policy
 from bench.policies.specs import load_policy, policy_identity, prepare_policy
 from bench.sim.rollout import EpisodeOutcome, run_episode
@@ -129,7 +129,7 @@ def evaluate(
     workers: int = 1,
     clean_arm: bool = True,
     progress: bool = True,
-    replan: int = 8,
+    replan: int = REPLAN,
     device: str = "cpu",
     retry_errors: bool = False,
 ) -> str:

@@ -26,6 +26,7 @@ from bench.core.vocabulary import (
     INTERFACES,
     LAYER_NAMES,
     NO_TEACHER,
+    REPLAN,
     STATE_LOSSES,
     STEMS,
     TEACHERS,
@@ -116,7 +117,7 @@ class EvalOptions:
     """Perturbation categories to evaluate (None: all of the suite's, plus in-domain)."""
     clean_arm: bool = True
     """Also roll out each perturbed variant's clean twin, for paired comparisons."""
-    replan: int = 8
+    replan: int = REPLAN
     """Actions of each chunk executed before the policy is queried again (LeRobot's
     `n_action_steps`). Fewer means more closed-loop correction and more rendered queries."""
 
@@ -426,7 +427,7 @@ def _parse_eval(c: Checker, raw: Any) -> EvalOptions:
         workers=c.integer(ev.get("workers", 1), "eval.workers", 1, 256),
         categories=categories,
         clean_arm=c.boolean(ev.get("clean_arm", True), "eval.clean_arm"),
-        replan=c.integer(ev.get("replan", 8), "eval.replan", 1, CHUNK),
+        replan=c.integer(ev.get("replan", REPLAN), "eval.replan", 1, CHUNK),
     )
 
 

@@ -203,7 +203,7 @@ def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
     run_id = evaluate(
         Path(p["suite"]), policy, Path(p["results_dir"]), p["name"], dict(p["config"]),
         categories=p["categories"], workers=int(p["workers"]), clean_arm=bool(p["clean_arm"]),
-        replan=int(p.get("replan", 8)), progress=True,
+        replan=int(p["replan"]), progress=True,
     )  # fmt: skip
     store = Store(p["results_dir"], create=False)
     try:

@@ -15,6 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from bench.core.vocabulary import REPLAN
 from bench.policies.protocol import Observation, Policy
 from bench.sim.env import SuiteEnv
 from bench.suite import Variant
@@ -57,7 +58,7 @@ def run_episode(
     env: SuiteEnv,
     policy: Policy,
     variant: Variant,
-    replan: int = 8,
+    replan: int = REPLAN,
     arm: str = "perturbed",
     observer: Observer | None = None,
 ) -> EpisodeOutcome:
