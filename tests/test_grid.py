@@ -187,6 +187,7 @@ def test_products_combine_axes(tmp_path: Path) -> None:
         ("axes: {}\ntypo: 1\n", "typo", "no unknown key"),
         ("axes: {}\ntrain: {quick: {steps: 0}}\n", "train.quick.steps", "an integer in [1"),
         ("axes: {}\ntrain: {quick: {width: 8}}\n", "train.quick.width", "no unknown key"),
+        ("axes: {}\ntrain: {quick: {ema: 2}}\n", "train.quick.ema", "true or false"),
     ],
 )
 def test_invalid_grids_name_file_and_field(

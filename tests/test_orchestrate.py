@@ -124,6 +124,30 @@ def test_only_selects_rows_and_what_they_need(tmp_path: Path) -> None:
         build_graph(settings, backend(tmp_path))
 
 
+def test_seeds_option_replaces_the_grid_seeds_and_keeps_shared_jobs(tmp_path: Path) -> None:
+    grid = load_grid(write_grid(tmp_path))
+    layout = Layout(tmp_path / "w", tmp_path / "r")
+    base = build_graph(PlanSettings(grid, "quick", Path(grid.suite), layout), backend(tmp_path))
+    settings = PlanSettings(grid, "quick", Path(grid.suite), layout, seeds=(3, 4))
+    other = build_graph(settings, backend(tmp_path))
+    trained = {s.rsplit("/", 1)[1] for s in by_slot(other) if s.startswith("train/")}
+    assert trained == {"s3", "s4"}
+    assert by_slot(other)["collect"] == by_slot(base)["collect"]  # same demonstrations
+    with pytest.raises(UserError, match="--seeds 1,1: expected distinct"):
+        run(args(tmp_path, write_grid(tmp_path), seeds=(1, 1), dry_run=True), backend(tmp_path))
+
+
+def test_grid_train_ema_reaches_every_train_job_and_its_key(tmp_path: Path) -> None:
+    base = graph_of(tmp_path)
+    ema = graph_of(tmp_path, GRID.replace("axes:", "train: {{quick: {{ema: true}}}}\naxes:", 1))
+    trains = [j for j in ema.jobs.values() if j.kind == "train"]
+    assert trains and all(j.params["switches"]["ema"] is True for j in trains)
+    before, after = by_slot(base), by_slot(ema)
+    assert {s for s in before if before[s] != after[s]} == {
+        s for s in before if s.startswith(("train", "eval/")) and "oracle" not in s
+    }
+
+
 def test_an_invalid_resolved_config_names_the_grid_row(tmp_path: Path) -> None:
     text = GRID.replace("{{name: teacher_none, teacher: none}}",
                         "{{name: teacher_none, teacher: none, extract_layer: last}}")  # fmt: skip

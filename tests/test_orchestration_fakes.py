@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from bench.core.errors import ConfigError
 from bench.core.files import canonical_json
-from bench.orchestrate.grid import SWITCHES
+from bench.orchestrate.grid import GRID_TRAIN_FIELDS, SWITCHES
 from bench.orchestrate.jobs import Job
 from bench.orchestrate.runners import HarnessBackend
 
@@ -88,7 +88,7 @@ class FakeBackend(HarnessBackend):
 
     def resolve_train(self, profile: str, config: dict[str, Any]) -> tuple[dict[str, Any], str]:
         for key in config:
-            if key not in SWITCHES and key != "seed":
+            if key not in SWITCHES and key not in GRID_TRAIN_FIELDS and key != "seed":
                 raise ConfigError("train config", key, "a known training switch")
         resolved = {"profile": profile, **config}
         return resolved, hashlib.sha256(canonical_json(resolved, default=str).encode()).hexdigest()[

@@ -257,3 +257,60 @@ def test_train_reads_a_dataset_directory_end_to_end(tmp_path: Path) -> None:
     assert train(cfg, data, out, progress=False) == out
     figures = measure_throughput(cfg, data, steps=2, warmup=1)
     assert figures["samples_per_s"] > 0 and figures["batch_size"] == 4
+
+
+def test_ema_weights_are_the_moving_average_of_the_raw_weights(
+    tmp_path: Path, windows: SyntheticWindows
+) -> None:
+    from bench.training.trainer import Trainer, WeightAverage
+
+    cfg = tiny_cfg(steps=4, ema=True)
+    trainer = Trainer(cfg, windows)
+    average = WeightAverage(trainer.model, cfg.ema_power)
+    raw_steps = []
+    for step in range(cfg.steps):
+        trainer.step(step)
+        raw_steps.append({k: v.clone() for k, v in trainer.model.state_dict().items()})
+    name = next(k for k in average.state if k.endswith("weight"))
+    expected = average.state[name].clone()  # the initial weights
+    for step, raw in enumerate(raw_steps):
+        decay = min(1.0 - (1.0 + step) ** -cfg.ema_power, WeightAverage.MAX_DECAY)
+        expected = decay * expected + (1.0 - decay) * raw[name]
+    assert torch.allclose(trainer.average.state[name], expected, atol=1e-6)
+    assert not torch.allclose(trainer.average.state[name], raw_steps[-1][name])
+    with trainer.evaluated_weights():
+        assert torch.equal(trainer.model.state_dict()[name], trainer.average.state[name])
+    assert torch.equal(trainer.model.state_dict()[name], raw_steps[-1][name])  # restored
+
+
+def test_ema_checkpoint_holds_the_average_and_resumes_exactly(
+    tmp_path: Path, windows: SyntheticWindows
+) -> None:
+    cfg = tiny_cfg(ema=True)
+    assert cfg.hash() != tiny_cfg().hash()
+    whole = fit(cfg, windows, tmp_path / "whole", NORMALIZATION, progress=False)
+
+    def kill_after_step_3(step: int) -> None:
+        if step == 3:
+            raise Killed
+
+    with pytest.raises(Killed):
+        fit(
+            cfg, windows, tmp_path / "cut", NORMALIZATION, progress=False, on_step=kill_after_step_3
+        )
+    resumed = fit(cfg, windows, tmp_path / "cut", NORMALIZATION, progress=False)
+    state, served = (
+        load_file(str(whole / n)) for n in ("train_state.safetensors", "model.safetensors")
+    )
+    again = load_file(str(resumed / "model.safetensors"))
+    assert all(torch.equal(served[k], again[k]) for k in served)
+    for key, value in served.items():
+        assert torch.equal(value, state[f"ema.{key}"]), key
+    assert any(not torch.equal(v, state[f"model.{k}"]) for k, v in served.items())
+    policy = CheckpointPolicy(whole)  # the average loads as an ordinary checkpoint
+    assert policy is not None
+
+
+def test_ema_power_out_of_range_is_refused_naming_the_field() -> None:
+    with pytest.raises(ConfigError, match="ema_power"):
+        tiny_cfg(ema=True, ema_power=0.0)

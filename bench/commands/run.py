@@ -41,6 +41,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated row or axis names to run, or `all` (default: the grid's `rows:` "
         "entry for the profile, else every row)",
     )  # fmt: skip
+    p.add_argument(
+        "--seeds", default="",
+        help="comma-separated training seeds of every trained row, in place of the grid's "
+        "`seeds` (e.g. 3,4,5 for a replication on seeds disjoint from 0,1,2)",
+    )  # fmt: skip
     add_device_option(p, help="torch device of the teacher, cache and training jobs: cpu "
                       "(default), cuda, or auto (cuda where the job runs has a GPU)")  # fmt: skip
     p.add_argument(
@@ -55,10 +60,22 @@ def _run(args: argparse.Namespace) -> int:
     from bench.orchestrate.scheduler import RunArgs, run
 
     only = tuple(name.strip() for name in args.only.split(",") if name.strip())
+    seeds = _parse_seeds(args.seeds)
     summary = run(RunArgs(
         grid=args.grid, profile=args.profile, suite=args.suite, executor=args.executor,
         jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
-        dry_run=args.dry_run, results=args.results, work=args.work, only=only,
+        dry_run=args.dry_run, results=args.results, work=args.work, only=only, seeds=seeds,
         device=args.device, gpus_per_train=args.gpus_per_train,
     ))  # fmt: skip
     return summary.exit_code
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    """`--seeds 3,4,5` as a tuple of ints (empty: the grid's seeds)."""
+    from bench.core.errors import UserError
+
+    parts = [part.strip() for part in text.split(",") if part.strip()]
+    try:
+        return tuple(int(part) for part in parts)
+    except ValueError:
+        raise UserError(f"--seeds {text}: expected comma-separated integers, e.g. 0,1,2") from None

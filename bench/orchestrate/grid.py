@@ -152,12 +152,12 @@ class Grid:
     """Profile -> the row or axis names a run of that profile covers when `--only` is not given
     (a profile without an entry runs every row): the embedded default's time budget fits a few
     rows, the full grid is one `--only all` or another profile away."""
-    train: dict[str, dict[str, int | float]] = field(default_factory=dict)
+    train: dict[str, dict[str, int | float | bool]] = field(default_factory=dict)
     """Profile -> training fields (`steps`, `batch_size`, ...) every trained row of the grid
     uses in place of the profile's: the grid's own budget (many rows share a time budget that
     one `train` command does not)."""
 
-    def train_overrides(self, profile: str) -> dict[str, int | float]:
+    def train_overrides(self, profile: str) -> dict[str, int | float | bool]:
         """The grid's training fields for `profile` (empty: the profile's own)."""
         return dict(self.train.get(profile, {}))
 
@@ -396,23 +396,33 @@ def _parse_run_rows(c: Checker, raw: Any) -> dict[str, tuple[str, ...]]:
     return out
 
 
-GRID_TRAIN_FIELDS = {"steps": int, "batch_size": int, "snapshot_every": int, "lr": float}
+GRID_TRAIN_FIELDS = {
+    "steps": int,
+    "batch_size": int,
+    "snapshot_every": int,
+    "lr": float,
+    "ema": bool,
+}
 
 
-def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float]]:
+def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float | bool]]:
     """`train: {profile: {field: value}}`, fields from GRID_TRAIN_FIELDS."""
     per = c.mapping(raw, "train")
-    out: dict[str, dict[str, int | float]] = {}
+    out: dict[str, dict[str, int | float | bool]] = {}
     for profile, fields_ in per.items():
         path = join("train", str(profile))
         entry = c.mapping(fields_, path, optional=tuple(GRID_TRAIN_FIELDS))
-        out[str(profile)] = {
-            k: c.integer(v, join(path, k), 0 if k == "snapshot_every" else 1)
-            if GRID_TRAIN_FIELDS[k] is int
-            else c.number(v, join(path, k), lo=0.0)
-            for k, v in entry.items()
-        }
+        out[str(profile)] = {k: _train_field(c, k, v, join(path, k)) for k, v in entry.items()}
     return out
+
+
+def _train_field(c: Checker, name: str, value: Any, path: str) -> int | float | bool:
+    kind = GRID_TRAIN_FIELDS[name]
+    if kind is bool:
+        return c.boolean(value, path)
+    if kind is int:
+        return c.integer(value, path, 0 if name == "snapshot_every" else 1)
+    return c.number(value, path, lo=0.0)
 
 
 def _parse_eval(c: Checker, raw: Any) -> EvalOptions:

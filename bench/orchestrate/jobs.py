@@ -246,6 +246,8 @@ class PlanSettings:
     """Torch threads (and CPU request) of each train/teacher job."""
     only: tuple[str, ...] = ()
     """Row names or axis names to restrict the run to (empty: every row)."""
+    seeds: tuple[int, ...] = ()
+    """Training seeds in place of the grid's (empty: the grid's seeds for the profile)."""
     device: str = "cpu"
     """torch device of teacher, cache and training jobs (cpu, cuda or auto, resolved where the
     job runs); like threads, it is a parameter, not an input, so it changes no key."""
@@ -271,7 +273,7 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
         assert collect is not None
         if row.teacher != "none" and row.teacher not in caches:
             caches[row.teacher] = _teacher_jobs(s, graph, collect, row.teacher, backend)
-        for seed in grid.seeds_for(s.profile):
+        for seed in s.seeds or grid.seeds_for(s.profile):
             train = graph.add(_train_job(s, row, seed, collect, caches.get(row.teacher), backend))
             ev = graph.add(_eval_job(s, row, seed, train, suite_hash, backend))
             graph.evals.append((row, seed, ev.key))

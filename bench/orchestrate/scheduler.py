@@ -70,6 +70,9 @@ class RunArgs:
     """Artefact directory: demonstrations, teachers, checkpoints, job ledgers and logs."""
     only: tuple[str, ...] = ()
     """Restrict the run to these row or axis names (and the jobs they need)."""
+    seeds: tuple[int, ...] = ()
+    """Training seeds of every trained row in place of the grid's `seeds` (empty: the grid's),
+    e.g. a replication on a disjoint seed set."""
     device: str = "cpu"
     """torch device of the teacher, cache and training jobs: cpu, cuda or auto."""
     gpus_per_train: float = 0.0
@@ -100,6 +103,16 @@ class RunSummary:
         return 1 if self.failures else 0
 
 
+def _seeds(seeds: tuple[int, ...]) -> tuple[int, ...]:
+    """`--seeds`, checked: distinct integers >= 0."""
+    seeds = tuple(seeds)
+    if any(isinstance(x, bool) or not isinstance(x, int) or x < 0 for x in seeds):
+        raise UserError(f"--seeds {','.join(map(str, seeds))}: expected integers >= 0")
+    if len(set(seeds)) != len(seeds):
+        raise UserError(f"--seeds {','.join(map(str, seeds))}: expected distinct seeds")
+    return seeds
+
+
 def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None) -> RunSummary:
     """Plans the grid, prints the plan, and unless `dry_run` runs every job not yet done."""
     out = out or sys.stdout
@@ -116,7 +129,8 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
     settings = PlanSettings(
         grid=grid, profile=args.profile or grid.profile, suite=_suite_path(args, grid),
         layout=Layout(args.work, args.results), threads=threads_per_job(args.jobs),
-        only=tuple(args.only), device=args.device, gpus_per_train=args.gpus_per_train,
+        only=tuple(args.only), seeds=_seeds(args.seeds), device=args.device,
+        gpus_per_train=args.gpus_per_train,
     )  # fmt: skip
     if args.dry_run:
         graph = build_graph(settings, backend)

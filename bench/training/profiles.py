@@ -21,6 +21,8 @@ TRAIN_FIELDS = (
     "weight_decay",
     "grad_clip",
     "augment_shift",
+    "ema",
+    "ema_power",
     "seed",
     "threads",
     "ckpt_every",

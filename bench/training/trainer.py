@@ -19,11 +19,12 @@ the uninterrupted one would be. Nothing is ever unpickled: checkpoints are safet
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, get_type_hints
@@ -71,6 +72,13 @@ class TrainConfig:
     augment_shift: float = 0.0625
     """Random-shift augmentation of the training frames, as a fraction of the image side (4 px at
     64 px); each view of a window is shifted once for all its frames. 0 disables it."""
+    ema: bool = False
+    """Evaluate an exponential moving average of the weights in place of the raw weights
+    (diffusion_policy's EMAModel): the inference weights, snapshots and the sensitivity probe use
+    the average, the optimiser keeps training the raw weights."""
+    ema_power: float = 0.75
+    """Warm-up of the average's decay, 1 - (1 + step) ** -ema_power (diffusion_policy's default
+    0.75: decay 0.99 by step 460, 0.9956 at step 1,400), capped at 0.9999."""
     seed: int = 0
     """Seed of the initialisation, the batch order and every noise draw."""
     threads: int = 1
@@ -131,6 +139,8 @@ class TrainConfig:
             raise ModelConfigError(field, "expected >= 0")
         if self.seed < 0:
             raise ModelConfigError("seed", f"expected >= 0, got {self.seed}")
+        if not 0 < self.ema_power <= 1:
+            raise ModelConfigError("ema_power", f"expected in (0, 1], got {self.ema_power}")
         return self
 
 
@@ -342,8 +352,9 @@ def fit(
         if done % cfg.ckpt_every == 0 or done == cfg.steps:
             trainer.save_state(out_dir / "train_state.safetensors", done)
         if cfg.snapshot_every and done % cfg.snapshot_every == 0:
-            _save_snapshot(trainer, out_dir, done)
-            _log_sensitivity(trainer, probe, out_dir, done)
+            with trainer.evaluated_weights():
+                _save_snapshot(trainer, out_dir, done)
+                _log_sensitivity(trainer, probe, out_dir, done)
         if bar is not None:
             bar.update(1)
         if on_step is not None:
@@ -352,9 +363,10 @@ def fit(
         bar.close()
     wall = time.perf_counter() - t_run
     trained = cfg.steps - start
-    if trained and not (cfg.snapshot_every and cfg.steps % cfg.snapshot_every == 0):
-        _log_sensitivity(trainer, probe, out_dir, cfg.steps)
-    _save_atomic(trainer.model.inference_state_dict(), out_dir / "model.safetensors", {})
+    with trainer.evaluated_weights():
+        if trained and not (cfg.snapshot_every and cfg.steps % cfg.snapshot_every == 0):
+            _log_sensitivity(trainer, probe, out_dir, cfg.steps)
+        _save_atomic(trainer.model.inference_state_dict(), out_dir / "model.safetensors", {})
     summary = {
         "steps": cfg.steps,
         "steps_this_run": trained,
@@ -383,6 +395,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # the initialisation is drawn on the CPU on every device
         self.model = build_policy(self.model_cfg).to(self.device)
         self.optimizer = make_optimizer(self.model, cfg)
+        self.average = WeightAverage(self.model, cfg.ema_power) if cfg.ema else None
         self._perms: dict[int, torch.Tensor] = {}
 
     def lr_at(self, step: int) -> float:
@@ -415,10 +428,21 @@ class Trainer:
         if self.cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update(self.model, step)
         return {k: float(v.detach()) for k, v in terms.items()}
+
+    def evaluated_weights(self) -> contextlib.AbstractContextManager[None]:
+        """The weights inference uses swapped into the model for the duration of the block: the
+        moving average with `ema`, else the raw weights as they are."""
+        if self.average is None:
+            return contextlib.nullcontext()
+        return self.average.swapped_in(self.model)
 
     def save_state(self, path: Path, step: int) -> None:
         tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        if self.average is not None:
+            tensors |= {f"ema.{k}": v for k, v in self.average.state.items()}
         for index, state in self.optimizer.state_dict()["state"].items():
             for name, value in state.items():
                 tensors[f"opt.{index}.{name}"] = torch.as_tensor(value)
@@ -437,6 +461,8 @@ class Trainer:
         tensors = load_file(str(path))
         model_state = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
         self.model.load_state_dict(model_state, strict=True)
+        if self.average is not None:
+            self.average.load({k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}, path)
         opt_state = self.optimizer.state_dict()
         opt_state["state"] = {}
         for key, value in tensors.items():
@@ -445,6 +471,47 @@ class Trainer:
                 opt_state["state"].setdefault(int(index), {})[name] = value
         self.optimizer.load_state_dict(opt_state)
         return int(meta["step"])
+
+
+class WeightAverage:
+    """An exponential moving average of a model's floating-point parameters and buffers, with
+    diffusion_policy's warm-up: decay_t = min(1 - (1 + t) ** -power, 0.9999), so the first steps,
+    far from any optimum, are forgotten quickly and the late ones averaged over a few hundred
+    steps. Evaluating the average smooths out the last updates' noise, one source of the
+    spread between training seeds."""
+
+    MAX_DECAY = 0.9999
+
+    def __init__(self, model: torch.nn.Module, power: float) -> None:
+        self.power = power
+        self.state = {
+            k: v.detach().clone() for k, v in model.state_dict().items() if v.is_floating_point()
+        }
+
+    def decay(self, step: int) -> float:
+        return min(1.0 - (1.0 + step) ** -self.power, self.MAX_DECAY)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module, step: int) -> None:
+        decay = self.decay(step)
+        current = model.state_dict()
+        for name, average in self.state.items():
+            average.lerp_(current[name].detach(), 1.0 - decay)
+
+    def load(self, tensors: dict[str, torch.Tensor], source: Path) -> None:
+        if set(tensors) != set(self.state):
+            raise UserError(f"{source}: the train state's moving average does not fit the model")
+        for name, value in tensors.items():
+            self.state[name].copy_(value)
+
+    @contextlib.contextmanager
+    def swapped_in(self, model: torch.nn.Module) -> Iterator[None]:
+        raw = {k: v.detach().clone() for k, v in model.state_dict().items() if k in self.state}
+        model.load_state_dict(self.state, strict=False)
+        try:
+            yield
+        finally:
+            model.load_state_dict(raw, strict=False)
 
 
 def fitted_model_config(model: PolicyConfig, sample: dict, teacher_dim: int) -> PolicyConfig:
