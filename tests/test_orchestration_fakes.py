@@ -52,10 +52,14 @@ def write_grid(directory: Path, text: str = GRID) -> Path:
 
 
 def read_log(path: Path) -> list[tuple[str, str]]:
-    """(event, name) pairs of the execution log, in order."""
+    """(event, name) pairs of the execution log, in order. Only complete lines count (ended by a
+    newline, an event and a name): the log is read while workers append to it, and may be killed
+    mid-way, so a last line without its newline is not an entry yet."""
     if not path.is_file():
         return []
-    return [tuple(line.split(" ", 1)) for line in path.read_text().splitlines() if line]
+    lines = path.read_text().splitlines(keepends=True)
+    pairs = [line.rstrip("\n").split(" ", 1) for line in lines if line.endswith("\n")]
+    return [(pair[0], pair[1]) for pair in pairs if len(pair) == 2]
 
 
 @dataclass

@@ -16,9 +16,13 @@ from bench.store import Store
 
 REPO = Path(__file__).resolve().parents[1]
 
-# A worker records `count` episodes (in batches of `batch`) and prints "ack <variant_id>" for each
-# once record_episodes has returned; `shared` workers write the same keys as each other.
+# A worker records `count` episodes (in batches of `batch`) and prints "ack <variant_id> <arm>" for
+# each once record_episodes has returned; `shared` workers write the same keys as each other.
+# Each ack is ONE write(2) of the whole line: print() under PYTHONUNBUFFERED=1 (set on these
+# machines, inherited by children) writes each argument and separator separately, and a SIGKILL
+# between those writes left a truncated line that the parent took for an acknowledgement.
 WORKER = r"""
+import os
 import sys
 from bench.store import EpisodeRecord, Store
 results, run_id, prefix = sys.argv[1:4]
@@ -31,7 +35,7 @@ for start in range(0, count, batch):
     ]
     store.record_episodes(run_id, records)
     for r in records:
-        print("ack", r.variant_id, r.arm, flush=True)
+        os.write(1, f"ack {r.variant_id} {r.arm}\n".encode())
 """
 
 
@@ -47,8 +51,18 @@ def _spawn(results: Path, run_id: str, prefix: str, count: int, batch: int) -> s
     )
 
 
+def _ack(line: str) -> tuple[str, str] | None:
+    """The (variant_id, arm) of a complete ack line: newline-terminated, exactly three fields.
+    A line the kill cut short is no acknowledgement."""
+    fields = line.split()
+    if not line.endswith("\n") or len(fields) != 3 or fields[0] != "ack":
+        return None
+    return fields[1], fields[2]
+
+
 def _acks(stdout: str) -> set[tuple[str, str]]:
-    return {tuple(line.split()[1:3]) for line in stdout.splitlines() if line.startswith("ack ")}
+    acks = (_ack(line) for line in stdout.splitlines(keepends=True))
+    return {ack for ack in acks if ack is not None}
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL")
@@ -68,9 +82,9 @@ def test_concurrent_writers_survive_kill_9(tmp_path):
     deadline = time.monotonic() + 60
     assert victim.stdout is not None
     while len(acked_by_victim) < 200 and time.monotonic() < deadline:
-        line = victim.stdout.readline()
-        if line.startswith("ack "):
-            acked_by_victim.add(tuple(line.split()[1:3]))
+        ack = _ack(victim.stdout.readline())
+        if ack is not None:
+            acked_by_victim.add(ack)
     time.sleep(0.05)
     victim.send_signal(signal.SIGKILL)
     rest, _ = victim.communicate(timeout=30)
@@ -106,3 +120,14 @@ def test_concurrent_writers_survive_kill_9(tmp_path):
         run_id, EpisodeRecord("after/camera/L1/0", "clean", "T", "camera", 1, 0, True, 1, 0.1)
     )
     assert ("after/camera/L1/0", "clean") in check.recorded_keys(run_id)
+
+
+def test_only_complete_ack_lines_count() -> None:
+    """What a SIGKILL between two writes leaves (a line cut anywhere) acknowledges nothing."""
+    line = "ack victim/camera/L1/00413 perturbed\n"
+    assert _ack(line) == ("victim/camera/L1/00413", "perturbed")
+    assert all(_ack(line[:cut]) is None for cut in range(len(line)))
+    assert _acks("ack a/x clean\nack b/y perturbed\nack c/z") == {
+        ("a/x", "clean"),
+        ("b/y", "perturbed"),
+    }
