@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.stats import binomtest
+from scipy.stats import binomtest, sem, ttest_ind
+from scipy.stats import t as t_dist
 
 from bench.core import stats
 
@@ -87,3 +88,61 @@ def test_detectable_difference_edge_cases():
     assert np.isinf(stats.detectable_paired_difference(2, 0.5))  # n < z_a^2 - z_b^2
     assert np.isnan(stats.detectable_paired_difference(0, 0.5))
     assert np.isnan(stats.detectable_paired_difference(100, 0.0))
+
+
+# -- seed-level statistics -----------------------------------------------------------------------
+
+PER_SEED = [
+    (np.array([0.55, 0.62, 0.70]), np.array([0.10, 0.18, 0.12])),
+    (np.array([0.2, 0.8, 0.5, 0.35]), np.array([0.4, 0.45])),
+    (np.array([0.9, 0.9, 0.4]), np.array([0.4, 0.45, 0.35, 0.5, 0.3])),
+]
+
+
+@pytest.mark.parametrize("rates", [a for a, _ in PER_SEED] + [b for _, b in PER_SEED])
+def test_t_interval_matches_scipy(rates):
+    k = len(rates)
+    lo, hi = stats.t_interval(rates.mean(), rates.std(ddof=1), k)
+    expected = t_dist.interval(0.95, k - 1, loc=rates.mean(), scale=sem(rates))
+    assert (float(lo), float(hi)) == pytest.approx(expected, rel=1e-12)
+
+
+def test_t_interval_needs_two_replicates_and_is_vectorised():
+    lo, hi = stats.t_interval(np.array([0.5, 0.5]), np.array([0.1, np.nan]), np.array([3, 1]))
+    assert np.isfinite(lo[0]) and np.isnan(lo[1]) and np.isnan(hi[1])
+
+
+@pytest.mark.parametrize("a,b", PER_SEED)
+def test_welch_matches_scipy(a, b):
+    w = stats.welch_test(a.mean(), a.std(ddof=1), len(a), b.mean(), b.std(ddof=1), len(b))
+    ref = ttest_ind(a, b, equal_var=False)
+    ci = ref.confidence_interval(0.95)
+    assert float(w.delta) == pytest.approx(a.mean() - b.mean(), rel=1e-12)
+    assert float(w.p_value) == pytest.approx(ref.pvalue, rel=1e-9)
+    assert float(w.df) == pytest.approx(ref.df, rel=1e-12)
+    assert (float(w.ci_low), float(w.ci_high)) == pytest.approx((ci.low, ci.high), rel=1e-9)
+
+
+def test_welch_edge_cases():
+    one = stats.welch_test(0.5, np.nan, 1, 0.4, 0.1, 3)  # one replicate: no variance to test
+    assert np.isnan(one.delta) and np.isnan(one.p_value) and np.isnan(one.ci_low)
+    agree = stats.welch_test(0.5, 0.0, 3, 0.4, 0.0, 3)  # seeds that agree exactly: no p
+    assert float(agree.delta) == pytest.approx(0.1) and np.isnan(agree.p_value)
+    assert float(agree.ci_low) == float(agree.ci_high) == pytest.approx(0.1)
+
+
+def test_detectable_two_sample_difference_textbook_and_simulated_power():
+    # Cohen (1988): 64 per group detect d = 0.5 SD at alpha 0.05 two-sided, power 0.8.
+    assert float(stats.detectable_two_sample_difference(1.0, 64)) == pytest.approx(0.5, abs=0.002)
+    d3 = float(stats.detectable_two_sample_difference(0.1, 3))
+    # The difference it states has the stated power: simulate two-sample t-tests with 3 normal
+    # replicates per side at that difference (SD 0.1).
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 0.1, (20000, 3))
+    y = rng.normal(d3, 0.1, (20000, 3))
+    power = float((ttest_ind(x, y, axis=1).pvalue < 0.05).mean())
+    assert power == pytest.approx(0.8, abs=0.012)
+    k = np.array([2, 3, 5, 10])
+    assert np.all(np.diff(stats.detectable_two_sample_difference(0.1, k)) < 0)
+    assert np.isnan(stats.detectable_two_sample_difference(0.1, 1))
+    assert np.isnan(stats.detectable_two_sample_difference(0.0, 3))

@@ -1,7 +1,10 @@
-"""Statistics of success rates: Wilson intervals and paired comparisons of matched episodes.
+"""Statistics of success rates: Wilson intervals and paired comparisons of matched episodes, and
+the seed-level statistics over per-seed rates (Student-t interval, Welch's test, the power of a
+two-sample t-test).
 
-Every function takes counts and is vectorised over numpy arrays, so a table of thousands of cells
-is one call. Rates are fractions in [0, 1]; an empty cell (n = 0) gives NaN, never 0.
+Every function takes counts (or per-seed means, SDs and counts) and is vectorised over numpy
+arrays, so a table of thousands of cells is one call. Rates are fractions in [0, 1]; an empty cell
+(n = 0, or fewer than two seeds for a seed-level statistic) gives NaN, never 0.
 """
 
 from __future__ import annotations
@@ -156,3 +159,114 @@ def detectable_paired_difference(
         d = np.sqrt(psi) * (z_a * np.sqrt(n) + z_b * np.sqrt(spread)) / (n + z_b**2)
     reachable = (spread >= 0) & (d <= psi)
     return np.where((n <= 0) | (psi <= 0), np.nan, np.where(reachable, d, np.inf))
+
+
+# -- seed-level statistics: the training seed is the replicate -----------------------------------
+
+
+def t_interval(
+    mean: np.ndarray | float,
+    sd: np.ndarray | float,
+    k: np.ndarray | int,
+    confidence: float = 0.95,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Student-t interval of a mean over k replicates with sample SD `sd` (ddof 1):
+    mean -+ t(1 - (1 - confidence) / 2, k - 1) sd / sqrt(k), as scipy.stats.t.interval; NaN where
+    k < 2 (one replicate says nothing about its own variance). Not clipped."""
+    mean, sd, k = (np.asarray(x, dtype=float) for x in (mean, sd, k))
+    ok = k >= 2
+    df = np.where(ok, k - 1, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half = sps.t.ppf(0.5 + confidence / 2, df) * sd / np.sqrt(np.where(ok, k, 1.0))
+    return np.where(ok, mean - half, np.nan), np.where(ok, mean + half, np.nan)
+
+
+@dataclass(frozen=True)
+class WelchComparison:
+    """Welch's unequal-variance t-test of mean1 - mean2 over two sets of replicates (arrays)."""
+
+    delta: np.ndarray
+    """mean1 - mean2."""
+    ci_low: np.ndarray
+    """Lower end of the Welch interval, delta - t(df) se."""
+    ci_high: np.ndarray
+    """Upper end of the Welch interval."""
+    df: np.ndarray
+    """Welch–Satterthwaite degrees of freedom."""
+    p_value: np.ndarray
+    """Two-sided p-value; NaN where a side has fewer than two replicates or both SDs are 0."""
+
+
+def welch_test(
+    mean1: np.ndarray | float,
+    sd1: np.ndarray | float,
+    k1: np.ndarray | int,
+    mean2: np.ndarray | float,
+    sd2: np.ndarray | float,
+    k2: np.ndarray | int,
+    confidence: float = 0.95,
+) -> WelchComparison:
+    """Welch's t-test from per-side means, sample SDs (ddof 1) and replicate counts, as
+    scipy.stats.ttest_ind(equal_var=False) and its confidence_interval:
+
+        se^2 = s1^2 / k1 + s2^2 / k2,
+        df = se^4 / ((s1^2 / k1)^2 / (k1 - 1) + (s2^2 / k2)^2 / (k2 - 1)),
+        t = (m1 - m2) / se.
+
+    NaN where either side has fewer than two replicates. Where both SDs are 0 the variance is not
+    estimable: the interval is the point delta and p is NaN (never a significance from replicates
+    that happen to agree).
+    """
+    m1, s1, n1, m2, s2, n2 = (np.asarray(x, dtype=float) for x in (mean1, sd1, k1, mean2, sd2, k2))
+    ok = (n1 >= 2) & (n2 >= 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v1, v2 = s1**2 / n1, s2**2 / n2
+        se = np.sqrt(v1 + v2)
+        df = (v1 + v2) ** 2 / (v1**2 / (n1 - 1) + v2**2 / (n2 - 1))
+        estimable = ok & (se > 0)
+        safe_df = np.where(estimable, df, 1.0)
+        delta = m1 - m2
+        half = np.where(estimable, sps.t.ppf(0.5 + confidence / 2, safe_df) * se, 0.0)
+        p = 2 * sps.t.sf(np.abs(delta / np.where(estimable, se, 1.0)), safe_df)
+    nan = np.full(np.broadcast(m1, n2).shape, np.nan)
+    return WelchComparison(
+        delta=np.where(ok, delta, nan),
+        ci_low=np.where(ok, delta - half, nan),
+        ci_high=np.where(ok, delta + half, nan),
+        df=np.where(estimable, df, nan),
+        p_value=np.where(estimable, p, nan),
+    )
+
+
+def detectable_two_sample_difference(
+    sd: np.ndarray | float, k: np.ndarray | float, alpha: float = ALPHA, power: float = 0.8
+) -> np.ndarray:
+    """Smallest difference of means a two-sided two-sample t-test with k replicates per side and
+    a common SD `sd` detects with `power`: the exact power of the t-test (noncentral t with
+    2k - 2 degrees of freedom, noncentrality d / (sd sqrt(2 / k))) solved for d.
+
+    It is what a seed-level table can resolve: with 3 seeds per row the noncentrality needed is
+    about 4.4, so d is about 3.6 between-seed SDs (for 64 replicates per side it is the textbook
+    0.5 SD). NaN where k < 2 or sd is not positive. Vectorised over sd and k.
+    """
+    sd_arr, k_arr = np.broadcast_arrays(np.asarray(sd, dtype=float), np.asarray(k, dtype=float))
+    out = np.full(sd_arr.shape, np.nan)
+    for index in np.ndindex(sd_arr.shape):
+        s, n = float(sd_arr[index]), float(k_arr[index])
+        if n >= 2 and s > 0:
+            out[index] = _noncentrality(2 * n - 2, alpha, power) * s * np.sqrt(2 / n)
+    return out
+
+
+def _noncentrality(df: float, alpha: float, power: float) -> float:
+    """Noncentrality at which a two-sided t-test with `df` degrees of freedom has `power`."""
+    from scipy.optimize import brentq
+
+    crit = float(sps.t.ppf(1 - alpha / 2, df))
+
+    def shortfall(nc: float) -> float:
+        # The far tail is negligible where the mean is large, and scipy returns NaN for it there.
+        far = float(np.nan_to_num(sps.nct.cdf(-crit, df, nc), nan=0.0))
+        return float(sps.nct.sf(crit, df, nc)) + far - power
+
+    return float(brentq(shortfall, 0.0, 30.0, xtol=1e-10))
