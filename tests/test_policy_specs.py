@@ -14,6 +14,7 @@ from spec_checks import assert_spec_refused, eval_args
 
 import bench.evaluation.evaluate as evaluate_module
 from bench.cli import main
+from bench.commands.evaluation import EXIT_EPISODE_ERRORS
 from bench.core.errors import UserError
 from bench.evaluation.evaluate import evaluate, plan_episodes
 from bench.policies.specs import default_run_name, load_policy, parse_import_spec, policy_identity
@@ -161,12 +162,16 @@ def test_retry_errors_reevaluates_only_the_failed_episodes(tmp_path: Path, capsy
     flag.touch()
     spec = f"policy_fakes:failing_while?flag={flag}"
     args = [*eval_args(spec, tmp_path / "results"), "--name", "flaky"]
-    assert main(args) == 0
+    assert main(args) == EXIT_EPISODE_ERRORS  # every episode an error: not a clean exit
+    err = capsys.readouterr().err
+    assert "4 of 4 episodes" in err and "policy server went away" in err, err
+    assert "--retry-errors" in err
     store = Store(tmp_path / "results")
     first = store.episodes_df()
-    assert len(first) == 4 and first["error"].notna().all()
+    assert len(first) == 4 and first["error"].notna().all()  # the records stay in the store
     flag.unlink()
-    assert main(args) == 0  # a plain rerun: every episode is recorded, nothing is redone
+    # A plain rerun: every episode is recorded, nothing is redone, the run still holds errors.
+    assert main(args) == EXIT_EPISODE_ERRORS
     assert store.episodes_df()["error"].notna().all()
     assert main([*args, "--retry-errors"]) == 0
     again = store.episodes_df()

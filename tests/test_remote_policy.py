@@ -24,6 +24,7 @@ from spec_checks import assert_spec_refused, eval_args
 from websockets.sync.server import ServerConnection, serve
 
 from bench.cli import main
+from bench.commands.evaluation import EXIT_EPISODE_ERRORS
 from bench.core.errors import UserError
 from bench.policies.protocol import Observation
 from bench.policies.remote import pack, parse_remote_spec, unpack
@@ -334,7 +335,7 @@ def test_eval_through_a_policy_server_records_a_run(tmp_path: Path, capsys) -> N
 def test_a_server_that_dies_mid_run_ends_episodes_as_policy_errors(tmp_path: Path, capsys) -> None:
     zeros: Reply = lambda obs: {"actions": np.zeros((8, 4), np.float32)}  # noqa: E731
     with fake_server(zeros, {"name": "dying", "needs_images": False}, queries=2) as port:
-        assert main(eval_args(f"ws://127.0.0.1:{port}", tmp_path)) == 0
+        assert main(eval_args(f"ws://127.0.0.1:{port}", tmp_path)) == EXIT_EPISODE_ERRORS
     assert "4 errors" in capsys.readouterr().out
     store = Store(tmp_path)
     episodes = store.episodes_df([store.runs_df().iloc[0]["run_id"]])
@@ -343,6 +344,20 @@ def test_a_server_that_dies_mid_run_ends_episodes_as_policy_errors(tmp_path: Pat
     assert all(e.startswith("policy: ") for e in errors), errors
     assert sum("closed the connection" in e for e in errors) == 1, errors
     assert sum("ConnectionRefusedError" in e for e in errors) >= 2, errors
+
+
+def test_eval_exits_3_when_a_server_replies_with_the_wrong_shape(tmp_path: Path, capsys) -> None:
+    """Every episode an error (actions [8, 7] for a 4-action control mode): `eval` says so and
+    exits with its documented status 3, not 0; the errored records stay in the store."""
+    wrong: Reply = lambda obs: {"actions": np.zeros((8, 7), np.float32)}  # noqa: E731
+    with fake_server(wrong, {"name": "wrong-shape", "needs_images": False}) as port:
+        assert main(eval_args(f"ws://127.0.0.1:{port}", tmp_path)) == EXIT_EPISODE_ERRORS
+    captured = capsys.readouterr()
+    assert "0/4 successes, 4 errors" in captured.out
+    assert "4 of 4 episodes" in captured.err and "expected actions [chunk, 4]" in captured.err
+    assert "--retry-errors" in captured.err
+    episodes = Store(tmp_path).episodes_df()
+    assert len(episodes) == 4 and episodes["error"].str.startswith("policy: ").all()
 
 
 def test_the_documented_lerobot_server_is_the_shipped_one() -> None:

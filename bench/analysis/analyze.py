@@ -67,6 +67,9 @@ class AnalyzeArgs:
     """Results store to read each checkpoint's success change per category from (optional)."""
     echo: Callable[[str], None] = field(default=print, repr=False)
     """Progress lines go here."""
+    progress: bool = True
+    """Echo the per-scene (invariance) and per-variant (noise) progress lines; the results and
+    the files written are echoed either way."""
     pool: Any = field(default=None, repr=False)
     """An `EnvPool` of the same suite to reuse (building scenes takes seconds); it stays open."""
 
@@ -155,10 +158,11 @@ def _simulated(
     if pool.suite.raw_hash != suite.raw_hash:
         raise ValueError(f"the EnvPool given is of suite {pool.suite.path}, not {suite.path}")
     rows, episodes = [], None
+    tick = args.echo if args.progress else _silent
     try:
         if "invariance" in args.analyses:
             rows += invariance.invariance_rows(
-                policies, suite, pool, args.scenes, args.warmup_steps, args.results, args.echo
+                policies, suite, pool, args.scenes, args.warmup_steps, args.results, tick
             )
         if "noise" in args.analyses:
             variants = noise.stratified_variants(suite, args.variants_per_category)
@@ -167,7 +171,7 @@ def _simulated(
                 f"- noise intervention: {len(variants)} variants x doses "
                 f"{', '.join(f'{d:g}' for d in doses)}, replan {args.replan}"
             )
-            episodes = noise.run_noise(policies, rms, variants, doses, pool, args.replan, args.echo)
+            episodes = noise.run_noise(policies, rms, variants, doses, pool, args.replan, tick)
             rows += noise.noise_rows(episodes, rms, doses, rms_samples)
     finally:
         if args.pool is None:
@@ -195,3 +199,7 @@ def _write(
     for name in args.analyses:
         written.append(plots[name](df, out / f"state_{name}.png"))
     args.echo("wrote " + ", ".join(str(p) for p in written))
+
+
+def _silent(line: str) -> None:
+    """An echo that prints nothing (`--no-progress`)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from bench.commands import add_progress_option, progress
 from bench.core.vocabulary import REPLAN
 
 
@@ -69,6 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--out", default="results/analyses", help="output directory")
     parser.add_argument("--json", action="store_true", help="print the table as JSON records")
+    add_progress_option(
+        parser, "no per-scene and per-variant progress lines (the results still print)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -95,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
             results=Path(args.results),
             # With --json, stdout carries only the JSON document.
             echo=(lambda line: print(line, file=sys.stderr)) if args.json else print,
+            progress=progress(args),
         )
     )
     if args.json:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from bench.commands import NO_BAR_HELP, add_progress_option, progress
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -17,6 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", help="only this task")
     p.add_argument("--seeds", type=int, default=20, help="episodes per task")
     p.add_argument("--json", action="store_true", help="print JSON")
+    add_progress_option(p, NO_BAR_HELP)
     p.set_defaults(func=cmd_experts)
 
     p = sub.add_parser(
@@ -38,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "success needs rest (PickCube, StackCube, ...), so chunks reaching past it are "
         "supervised (default 16; docs/data.md)",
     )
+    add_progress_option(p)
     p.set_defaults(func=cmd_collect)
 
 
@@ -63,7 +67,13 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     hold = HOLD_STEPS if args.hold_steps is None else args.hold_steps
     report = collect(
-        args.suite, args.episodes, args.out, workers=args.workers, tasks=args.task, hold_steps=hold
+        args.suite,
+        args.episodes,
+        args.out,
+        workers=args.workers,
+        tasks=args.task,
+        hold_steps=hold,
+        progress=progress(args),
     )
     print(report.summary())
     return 0

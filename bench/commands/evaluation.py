@@ -3,9 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
+from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.vocabulary import REPLAN
+
+EXIT_EPISODE_ERRORS = 3
+"""Exit status of `eval` when any episode of the run ended in an error (as opposed to 2: a bad
+spec, flag or file, refused before anything ran)."""
+
+EPILOG = f"""\
+exit status:
+  0    every episode of the run was evaluated (successes and failures alike)
+  2    a bad spec, flag or file, or a server that cannot be reached (a message names it)
+  {EXIT_EPISODE_ERRORS}    an episode of the run ended in an error, neither a success nor a failure
+       (e.g. a policy server that went away or replied with actions of the wrong shape). The
+       records stay in the store; rerun with --retry-errors to evaluate those episodes again
+  130  interrupted (rerun the same command to continue)
+"""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,6 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="evaluate a policy on a suite",
         description="Run in-domain and perturbation variants, writing every "
         "episode to the results store as it finishes. Resumable.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("suite", help="suite YAML file")
     p.add_argument(
@@ -50,6 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="evaluate again the recorded episodes that ended in an error (a policy server that "
         "went away, a crash); their records are replaced",
     )
+    add_progress_option(p)
     p.set_defaults(func=cmd_eval)
 
 
@@ -72,12 +91,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
         replan=args.replan,
         device=args.device,
         retry_errors=args.retry_errors,
+        progress=progress(args),
     )
     df = Store(args.results).episodes_df([run_id])
     ok = int(df["success"].eq(1).sum())  # an error's success is NA (every episode may be one)
-    errors = df["error"].notna().sum()
+    errors = df["error"].dropna()
     print(
-        f"run {run_id} ({name}): {ok}/{len(df)} successes, {errors} errors; "
+        f"run {run_id} ({name}): {ok}/{len(df)} successes, {len(errors)} errors; "
         f"results in {args.results}/ (perturbation-suite table --results {args.results})"
     )
-    return 0
+    if errors.empty:
+        return 0
+    print(
+        f"error: {len(errors)} of {len(df)} episodes of run {run_id} ended in an error (first: "
+        f"{errors.iloc[0].splitlines()[0]}); their records stay in the store: rerun with "
+        f"--retry-errors to evaluate them again (exit status {EXIT_EPISODE_ERRORS})",
+        file=sys.stderr,
+    )
+    return EXIT_EPISODE_ERRORS

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from bench.commands import NO_BAR_HELP, add_progress_option
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -37,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--spawn", action="store_true", help="open the recordings in a rerun viewer if possible"
     )
+    add_progress_option(parser, NO_BAR_HELP)
     parser.set_defaults(func=run)
 
 

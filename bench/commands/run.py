@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+from typing import TextIO, cast
 
+from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 
 
@@ -53,6 +56,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="GPUs each teacher, cache and training job requests from Ray (--executor ray; a "
         "fraction such as 0.5 lets jobs share a GPU; default 0)",
     )  # fmt: skip
+    add_progress_option(
+        p, "no live view of the jobs and their bars: one plain line per job state change, as "
+        "when stdout is not a terminal",
+    )  # fmt: skip
     p.set_defaults(func=_run)
 
 
@@ -66,12 +73,11 @@ def _run(args: argparse.Namespace) -> int:
         jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
         dry_run=args.dry_run, results=args.results, work=args.work, only=only, seeds=seeds,
         device=args.device, gpus_per_train=args.gpus_per_train,
-    ))  # fmt: skip
+    ), out=sys.stdout if progress(args) else cast(TextIO, _NotATerminal(sys.stdout)))  # fmt: skip
     return summary.exit_code
 
 
 def _parse_seeds(text: str) -> tuple[int, ...]:
-    """`--seeds 3,4,5` as a tuple of ints (empty: the grid's seeds)."""
     from bench.core.errors import UserError
 
     parts = [part.strip() for part in text.split(",") if part.strip()]
@@ -79,3 +85,20 @@ def _parse_seeds(text: str) -> tuple[int, ...]:
         return tuple(int(part) for part in parts)
     except ValueError:
         raise UserError(f"--seeds {text}: expected comma-separated integers, e.g. 0,1,2") from None
+
+
+class _NotATerminal:
+    """`stream` that says it is not a terminal: the job view then prints plain lines instead of
+    redrawing its block of bars in place."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        return self._stream.write(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def isatty(self) -> bool:
+        return False

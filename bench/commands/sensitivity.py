@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from bench.commands import NO_BAR_HELP, add_progress_option
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -29,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the draw, swaps and noise")
     p.add_argument("--json", action="store_true", help="print JSON")
+    add_progress_option(p, NO_BAR_HELP)
     p.set_defaults(func=cmd_sensitivity)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 
 TEACHER_HELP = "vjepa2, dinov2, vggt (published), jepa-mini, dino-mini, geom-mini (offline), pixels"
@@ -23,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output directory (default DIR/teachers/NAME)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     add_device_option(p)
+    add_progress_option(p)
     p.set_defaults(func=cmd_teacher_train)
 
     p = sub.add_parser(
@@ -47,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_device_option(p)
     p.add_argument("--batch-size", type=int, default=32, help="clips per forward pass")
     p.add_argument("--threads", type=int, help="torch CPU threads")
+    add_progress_option(p)
     p.set_defaults(func=cmd_cache)
 
     p = sub.add_parser(
@@ -62,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output directory (default DIR/diagnostics)")
     p.add_argument("--samples", type=int, default=2048, help="probe samples (protocol: 2048)")
     p.add_argument("--profile", default="quick", help="profile for missing mini teachers")
+    add_progress_option(p)
     p.set_defaults(func=cmd_diagnose)
 
 
@@ -75,6 +79,7 @@ def cmd_teacher_train(args: argparse.Namespace) -> int:
         out=args.out,
         device=args.device,
         threads=args.threads,
+        progress=progress(args),
     )
     print(out)
     return 0
@@ -91,6 +96,7 @@ def cmd_cache(args: argparse.Namespace) -> int:
         device=args.device,
         batch_size=args.batch_size,
         threads=args.threads,
+        progress=progress(args),
     )
     print(root)
     return 0
@@ -100,7 +106,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     from bench.analysis.diagnostics import diagnose
 
     teachers = [t.strip() for t in args.teachers.split(",") if t.strip()]
-    table = diagnose(teachers, args.data, args.out, samples=args.samples, profile=args.profile)
+    table = diagnose(teachers, args.data, args.out, samples=args.samples, profile=args.profile,
+                     progress=progress(args))  # fmt: skip
     shown = table[["teacher", "probe", "inputs", "r2_test", "lambda", "published_r2"]]
     print(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return 0

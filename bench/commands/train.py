@@ -6,6 +6,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
+from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
 
@@ -54,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, help="checkpoint directory")
     add_device_option(p)
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_option(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -90,7 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from bench.training.trainer import train
 
     cfg = _config(args)
-    out = train(cfg, args.data, args.out, progress=not args.no_progress)
+    out = train(cfg, args.data, args.out, progress=progress(args))
     done = json.loads((out / "DONE").read_text())
     rate = done.get("samples_per_s")
     speed = f", {rate} samples/s" if rate else " (already finished)"
