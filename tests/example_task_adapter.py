@@ -35,3 +35,21 @@ def make_adapter() -> TaskAdapter:
 # For the tests of error messages.
 NOT_AN_ADAPTER = {"env_id": "PullCubeTool-v1"}
 MISNAMED = replace(PULL_CUBE_TOOL, obj="no_such_actor")
+
+
+# A task whose ManiSkill env declares another robot only (PushT-v1: SUPPORTED_ROBOTS =
+# ["panda_stick"]): the suite loads, but building its scene is refused, naming the robots.
+PUSH_T = TaskAdapter(
+    env_id="PushT-v1",
+    obj="tee",
+    goal="goal_tee",
+    instruction="push the grey T-shaped block onto the green T-shaped target",
+    language_bank={
+        "synonym": ("slide the grey T block onto the green T outline",),
+        "reordered": ("onto the green T-shaped target, push the grey T-shaped block",),
+        "verbose": ("move the grey block shaped like a T until it covers the green T target",),
+        "indirect": ("the grey T-shaped block belongs on the green T-shaped target",),
+        "terse": ("push the T",),
+    },
+    max_episode_steps=100,
+)

@@ -295,3 +295,35 @@ def test_lift_peg_hand_is_turned_so_fingers_close_across_the_peg(plus8_small) ->
     closing = axis_of(state["tcp_quat"], 1)  # the fingers close along the hand's y axis
     peg = axis_of(state["obj_quat"], 0)
     assert abs(closing @ peg) < 0.1 and abs(closing[1]) > 0.95
+
+
+def test_a_task_whose_env_supports_another_robot_is_refused(tmp_path, capsys, from_repo_root):
+    """PushT-v1 declares only panda_stick; ManiSkill would merely warn and run it on the Panda
+    with its wrist camera. `render` and `eval` refuse it, naming the file, the field, the robot
+    and the robots the env supports; `eval` before anything is written."""
+    path = str(small_suite(tmp_path, {"PushT-v1": {"adapter": "example_task_adapter:PUSH_T"}}))
+    assert main(["list", path, "--category", "camera"]) == 0  # parsing needs no simulator
+    assert "PushT-v1/camera/L3/000" in capsys.readouterr().out
+    png = tmp_path / "x.png"
+    assert main(["render", path, "PushT-v1/camera/L3/000", "-o", str(png)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: tasks.PushT-v1: ") and err.count("\n") == 1, err
+    assert "panda_wristcam" in err and "PushT-v1 supports only panda_stick" in err, err
+    assert not png.exists()
+    results = tmp_path / "results"
+    assert main(["eval", path, "--policy", "random", "--results", str(results)]) == 2
+    assert "PushT-v1 supports only panda_stick" in capsys.readouterr().err
+    assert not results.exists()
+
+
+def test_tasks_supporting_the_plain_panda_admit_the_suites_robot() -> None:
+    """The suites' robot is the Panda with its wrist camera: tasks that list `panda` (PickCube-v1,
+    PushCube-v1, ...) or `panda_wristcam` (StackCube-v1) or nothing admit it; others do not."""
+    from bench.sim.env import registered_class
+    from bench.sim.robot import robot_supported
+
+    for task in ("PickCube-v1", "PushCube-v1", "StackCube-v1", "PullCubeTool-v1"):
+        assert robot_supported(registered_class(task).SUPPORTED_ROBOTS), task
+    assert robot_supported(None)
+    assert not robot_supported(registered_class("PushT-v1").SUPPORTED_ROBOTS)
+    assert not robot_supported([("panda_wristcam", "panda_wristcam")])  # a two-robot task

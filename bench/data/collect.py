@@ -214,6 +214,8 @@ def collect(
     files of an interrupted run are removed. Ends by (re)writing `meta.json`. A directory
     recorded with another `hold_steps` is refused rather than mixed.
     """
+    from bench.sim.env import check_robots
+
     if hold_steps < 0:
         raise UserError(f"hold_steps: expected an integer >= 0, got {hold_steps}")
     suite = load_suite(suite_path)
@@ -224,6 +226,7 @@ def collect(
         if t not in suite.tasks:
             raise UserError(f"task {t!r} is not in suite {suite_path}")
         make_expert(t)  # UserError naming a task without a scripted expert, before any work
+    check_robots(suite, tasks)
     report = CollectReport(out)
     start = time.perf_counter()
     todo = _plan(out, tasks, episodes_per_task, report)

@@ -145,9 +145,12 @@ def evaluate(
     evaluates only the episodes not yet recorded; with `retry_errors`, also those recorded with
     an error (their records are replaced).
     """
+    from bench.sim.env import check_robots
+
     device = resolve_device(device)
     suite = load_suite(suite_path)
     jobs = plan_episodes(suite, categories, tasks, clean_arm)
+    check_robots(suite, sorted({v.task for v, _ in jobs}))  # before a worker builds a scene
     built = prepare_policy(policy_spec, suite)
     store = Store(results_dir)
     run_config = {

@@ -15,32 +15,63 @@ from typing import Any
 
 import numpy as np
 
-from bench.core.errors import UserError
+from bench.core.errors import ConfigError, UserError
 from bench.core.vocabulary import SCENE_CATEGORIES, VIEWS
 from bench.policies.protocol import Observation
 from bench.sim.perturb.noise import corrupt
 from bench.sim.perturb.scene import perturbable
-from bench.sim.robot import ROBOT_UID
+from bench.sim.robot import ROBOT_UID, robot_supported
 from bench.suite import Suite, Variant
 
 CAMERAS = dict(zip(VIEWS, ("base_camera", "hand_camera"), strict=True))  # view -> ManiSkill uid
 _CLASSES: dict[str, type] = {}
 
 
+def registered_class(env_id: str) -> type:
+    """ManiSkill's own class of a registered task (UserError when not registered)."""
+    import mani_skill.envs  # noqa: F401  - registers the tasks
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    if env_id not in REGISTERED_ENVS:
+        raise UserError(
+            f"task {env_id} is not a registered ManiSkill env: register it with "
+            "mani_skill.utils.registration.register_env in a module the suite's task adapter "
+            "imports"
+        )
+    return REGISTERED_ENVS[env_id].cls
+
+
 def task_class(env_id: str) -> type:
     """The perturbable subclass of a registered ManiSkill task (UserError when not registered)."""
     if env_id not in _CLASSES:
-        import mani_skill.envs  # noqa: F401  - registers the tasks
-        from mani_skill.utils.registration import REGISTERED_ENVS
-
-        if env_id not in REGISTERED_ENVS:
-            raise UserError(
-                f"task {env_id} is not a registered ManiSkill env: register it with "
-                "mani_skill.utils.registration.register_env in a module the suite's task adapter "
-                "imports"
-            )
-        _CLASSES[env_id] = perturbable(REGISTERED_ENVS[env_id].cls)
+        _CLASSES[env_id] = perturbable(registered_class(env_id))
     return _CLASSES[env_id]
+
+
+def check_robot(suite: Suite, task: str) -> None:
+    """Refuses a task of `suite` whose ManiSkill env does not support the suites' robot.
+
+    Every suite runs the Panda with its wrist camera (`ROBOT_UID`); a task whose
+    `SUPPORTED_ROBOTS` names neither it nor the plain Panda (PushT-v1: `panda_stick` only) would
+    build and run with it anyway, ManiSkill only logging a warning. Raises ConfigError naming the
+    suite file, the task's field, the robot and the robots the env supports.
+    """
+    supported = getattr(registered_class(task), "SUPPORTED_ROBOTS", None)
+    if robot_supported(supported):
+        return
+    names = ", ".join("+".join(u) if isinstance(u, tuple) else str(u) for u in supported or ())
+    raise ConfigError(
+        str(suite.path),
+        f"tasks.{task}",
+        f"a ManiSkill env that supports the robot every suite runs, {ROBOT_UID} (the Panda with "
+        f"its wrist camera; its adapter cannot change it): {task} supports only {names}",
+    )
+
+
+def check_robots(suite: Suite, tasks: list[str] | None = None) -> None:
+    """`check_robot` for each of `tasks` (default: every task of the suite), before any work."""
+    for task in tasks or list(suite.tasks):
+        check_robot(suite, task)
 
 
 @dataclass
@@ -61,6 +92,7 @@ class SuiteEnv:
 
     def __init__(self, suite: Suite, task: str, depth: bool = False) -> None:
         spec = suite.tasks[task]
+        check_robot(suite, task)
         self.suite, self.task, self.spec, self.depth = suite, task, spec, depth
         self.adapter = spec.adapter
         cam = suite.cameras["third_person"]

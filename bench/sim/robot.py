@@ -14,10 +14,16 @@ import hashlib
 import os
 import re
 import tempfile
+from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 ROBOT_UID = "panda_wristcam"
+ROBOT_FAMILY = (ROBOT_UID, "panda")
+"""The robot uids under which a ManiSkill task's `SUPPORTED_ROBOTS` admits the suites' robot:
+itself, or the plain Panda (the same arm; the wrist camera adds a sensor, nothing the task's scene
+or success depends on)."""
 _HOUSING_MESH = re.compile(
     r'<origin rpy="[^"]*" xyz="[^"]*"/>\s*<geometry>\s*'
     r'<mesh filename="realsense2_description/meshes/d415\.stl"/>\s*</geometry>'
@@ -27,6 +33,12 @@ _HOUSING_BOX = (
     '<origin rpy="0 0 0" xyz="-0.0125 -0.02 0"/>'
     '<geometry><box size="0.02005 0.099 0.023"/></geometry>'
 )
+
+
+def robot_supported(supported: Sequence[Any] | None) -> bool:
+    """Whether a task declaring `SUPPORTED_ROBOTS = supported` runs with the suites' robot: it
+    declares none, or names a uid of ROBOT_FAMILY (tuples name multi-robot setups: never)."""
+    return supported is None or any(uid in ROBOT_FAMILY for uid in supported)
 
 
 def boxed_urdf(source: Path, out_dir: Path) -> Path:

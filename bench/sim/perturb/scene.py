@@ -46,7 +46,9 @@ def perturbable(task_cls: type) -> type:
 
     class Perturbable(task_cls):  # type: ignore[misc, valid-type]
         perturbation: dict[str, Any] = {}
-        SUPPORTED_ROBOTS = [*getattr(task_cls, "SUPPORTED_ROBOTS", []), "panda_wristcam"]
+        # Admitted for tasks that support the plain Panda; bench.sim.env.check_robot refuses the
+        # others before any is built (ManiSkill itself would only warn). None: no restriction.
+        SUPPORTED_ROBOTS = [*(getattr(task_cls, "SUPPORTED_ROBOTS", None) or []), ROBOT_UID]
 
         def __init__(self, *args: Any, task_adapter: TaskAdapter, **kwargs: Any) -> None:
             self.task_adapter = task_adapter  # read while the scene loads in super().__init__
