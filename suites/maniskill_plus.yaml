@@ -1,4 +1,4 @@
-# Generated structure, hand-edited values. See README.md for every parameter and its range.
+# Generated structure, hand-edited values. See docs/suites.md for every parameter and its range.
 name: maniskill_plus
 description: 'LIBERO-Plus-style suite on four ManiSkill3 tabletop tasks: in-domain split and seven perturbation
   categories at five graded levels.'

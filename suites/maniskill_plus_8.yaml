@@ -1,4 +1,4 @@
-# Generated structure, hand-edited values. See README.md for every parameter and its range.
+# Generated structure, hand-edited values. See docs/suites.md for every parameter and its range.
 name: maniskill_plus_8
 description: 'LIBERO-Plus-style suite on eight ManiSkill3 tabletop tasks: in-domain split and seven perturbation
   categories at five graded levels.'

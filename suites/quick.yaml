@@ -1,4 +1,4 @@
-# Generated structure, hand-edited values. See README.md for every parameter and its range.
+# Generated structure, hand-edited values. See docs/suites.md for every parameter and its range.
 name: quick
 description: 'Small suite for tests and the embedded default: two tasks, one level (L3) per category, a handful
   of variants.'
