@@ -131,10 +131,12 @@ SELECTIONS = {
 
 
 def other_notes(table) -> list[str]:
-    """The table's notes less the power and ≈ blind statements under its sections and the note
-    on a missing blind control (which every store without a `blind` run gets)."""
+    """The table's notes less the power and ≈ blind statements under its sections, the note on
+    a missing blind control (which every store without a `blind` run gets) and the note on the
+    training seeds per row (which every table gets, first)."""
     under = {n for notes in table.section_notes.values() for n in notes}
-    return [n for n in table.notes if n not in under and "no run named 'blind'" not in n]
+    assert "training seed" in table.notes[0]
+    return [n for n in table.notes[1:] if n not in under and "no run named 'blind'" not in n]
 
 
 @pytest.fixture
@@ -237,7 +239,7 @@ def test_files_written(store, tmp_path):
     assert "published" not in md.lower()
     csv = pd.read_csv(written.csv)
     assert len(csv) == 4 * 9
-    merged = csv.merge(table.cells, on=["run_id", "group", "column"], suffixes=("", "_t"))
+    merged = csv.merge(table.cells, on=["name", "group", "column"], suffixes=("", "_t"))
     assert np.allclose(merged["rate"], merged["rate_t"], equal_nan=True)
     assert (merged["n_errors"] == merged["n_errors_t"]).all()
     row = csv[(csv["name"] == "teacher_none") & (csv["column"] == "average")].iloc[0]
@@ -286,7 +288,7 @@ def test_missing_default_row_is_noted_and_deltas_empty(tmp_path):
     store = Store(tmp_path / "results")
     fill(store, {k: v for k, v in OUTCOMES.items() if k != "default"})
     table = build_table(store)
-    assert table.default_run_id is None and table.deltas.empty
+    assert table.default_name is None and table.deltas.empty
     assert any("no run named 'default'" in n for n in table.notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
     assert "> note: no run named 'default'" in md
@@ -345,7 +347,7 @@ def test_many_runs_are_scanned_in_chunks_with_the_same_result(store, monkeypatch
     whole = build_table(store)
     monkeypatch.setattr(report, "MASK_BITS", 2)  # the default plus one other run per scan
     chunked = build_table(store)
-    key = ["run_id", "group", "column"]
+    key = ["name", "group", "column"]
     pd.testing.assert_frame_equal(
         whole.cells.sort_values(key).reset_index(drop=True),
         chunked.cells.sort_values(key).reset_index(drop=True),
@@ -398,7 +400,7 @@ def blind_store(tmp_path):
 
 def test_every_run_is_paired_with_the_blind_control(blind_store):
     table = build_table(blind_store)
-    assert table.blind_run_id == table.runs.loc[table.runs["name"] == "blind", "run_id"].iloc[0]
+    assert table.blind_name == "blind" and "blind" in set(table.runs["name"])
     blind = table.blind_deltas.set_index(["name", "group", "column"])
     assert set(table.blind_deltas["name"]) == {"default", "teacher_none", "fast_wam", "oracle"}
     for run in ("default", "teacher_none", "fast_wam", "oracle"):
@@ -460,7 +462,7 @@ def test_blind_columns_mark_and_note_in_every_output(blind_store, tmp_path):
 
 def test_without_a_blind_run_the_columns_are_absent_and_noted(store, tmp_path):
     table = build_table(store)
-    assert table.blind_run_id is None and table.blind_deltas.empty and table.near_blind == []
+    assert table.blind_name is None and table.blind_deltas.empty and table.near_blind == []
     assert any("no run named 'blind'" in n for n in table.notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
     assert "vs blind (" not in md.split("## Success under perturbation")[1]
@@ -482,7 +484,7 @@ def test_two_references_are_scanned_in_chunks_with_the_same_result(blind_store, 
     whole = build_table(blind_store)
     monkeypatch.setattr(report, "MASK_BITS", 3)  # default, blind and one other run per scan
     chunked = build_table(blind_store)
-    key = ["run_id", "group", "column"]
+    key = ["name", "group", "column"]
     for frame in ("cells", "deltas", "blind_deltas"):
         pd.testing.assert_frame_equal(
             getattr(whole, frame).sort_values(key).reset_index(drop=True),

@@ -9,10 +9,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "table",
         help="ablation table of the results store (Markdown, CSV, LaTeX, PNG plots)",
-        description="Success per in-domain task and perturbation category for every run of one "
-        "suite, with 95 % Wilson intervals, Δ vs the `default` run with exact McNemar tests, the "
-        "matched clean control arm, and plots. Writes OUT/ablation_table.{md,csv,tex} and "
-        "OUT/ablation_{categories,levels}.png.",
+        description="Success per in-domain task and perturbation category for every row "
+        "(configuration) of one suite, with the training seed as the unit: a row of several "
+        "seeds shows the mean of its per-seed rates with a Student-t interval and its Δ vs the "
+        "`default` and `blind` rows is Welch's t-test over per-seed rates; a row of one run "
+        "falls back to the Wilson interval and paired exact McNemar tests between checkpoints "
+        "(the table says so). Also the matched clean control arm and plots. Writes "
+        "OUT/ablation_table.{md,csv,tex}, OUT/ablation_seeds.csv and "
+        "OUT/ablation_{categories,levels,forest}.png.",
     )
     parser.add_argument("--results", default="results", help="results directory (store.sqlite)")
     parser.add_argument("--out", default=None, help="output directory (default: --results)")

@@ -24,7 +24,9 @@ from bench.report.table import (
     build_table,
     display_frame,
     main_frame,
+    pairs_frame,
     reference_frame,
+    seeds_frame,
     tidy_frame,
 )
 from bench.store import Store
@@ -97,13 +99,33 @@ def _latex(df: pd.DataFrame, caption: str, label: str, axis_rows: bool) -> str:
 
 
 LEGEND = (
-    "Cells: success % [95 % Wilson interval] n=valid episodes, err=episodes that ended in an "
-    "error (shown, not counted as failures). In-domain avg pools the in-domain episodes; Total "
-    "pools every perturbed episode. Δ: paired difference vs the `default` run over matched "
-    "episodes (same variant, arm and seed) [Newcombe 95 % interval], exact McNemar p; * marks "
-    "p < 0.05. vs blind: the same paired comparison against the `blind` control (no images); "
-    "(≈ blind) marks a run whose in-domain success is not significantly above it. Clean: the "
-    "clean twin of every perturbed episode (matched control arm)."
+    "A row is a configuration; its runs are its training seeds, and the seed is the unit. "
+    "Cells: success % [95 % interval] n=valid episodes, err=episodes that ended in an error "
+    "(shown, not counted as failures). With s=k (k ≥ 2 training seeds) the cell is the mean of "
+    "the k per-seed rates with a Student-t interval over them (k - 1 df); without s= (one seed)"
+    " it is the pooled rate with the Wilson interval over its episodes, which measures one "
+    "checkpoint, not the configuration (seeds that agree exactly give a t interval of zero "
+    "width; the pooled Wilson interval is in the CSV beside it). In-domain avg pools a run's "
+    "in-domain episodes; Total pools its perturbed episodes. Δ: difference vs the `default` "
+    "row. With s=kvk (both rows with ≥ 2 seeds) it is the difference of the per-seed means with"
+    " Welch's unequal-variance t-test [Welch 95 % interval, Welch–Satterthwaite df], because a "
+    "seed is the independent replicate (Colas et al. 2018; episode-level tests understate the "
+    "variance when seeds disagree); otherwise (ckpt, or every row with one seed) it compares "
+    "checkpoints: the paired difference over matched episodes (same variant, arm and episode "
+    "seed, within one training seed) [Newcombe 95 % interval] with the exact McNemar p. * marks"
+    " p < 0.05 of the test shown. vs blind: the same comparison against the `blind` control (no"
+    " images); (≈ blind) marks a row whose in-domain success is not significantly above it. "
+    "Clean: the clean twin of every perturbed episode (matched control arm)."
+)
+
+PAIRS_LEGEND = (
+    "Episode-level paired comparisons, kept beside the seed-level tests: each run is matched "
+    "with the reference row's run of the same training seed (the seed pairs are listed as run "
+    "seed v reference seed, - for a run without a seed; a row with one run is matched with the "
+    "other row's first run when they share no seed), episodes matched on variant, arm and "
+    "episode seed, counts summed over the seed pairs: paired Δ [Newcombe 95 % interval], exact "
+    "McNemar p, n = matched pairs. These test checkpoints, not configurations: the stars of the "
+    "main table come from the seed-level test wherever both rows have ≥ 2 seeds."
 )
 
 
@@ -115,31 +137,38 @@ class WrittenTable:
     csv: Path
     latex: Path
     plots: list[Path]
+    seeds_csv: Path | None = None
+    """ablation_seeds.csv: every run's (training seed's) own cells."""
 
 
 def write_table(
     table: AblationTable, out_dir: str | os.PathLike[str], reference: bool = False
 ) -> WrittenTable:
-    """Writes `<out>/ablation_table.{md,csv,tex}` and the PNG figures (per category, per level,
-    forest of the Δ vs default); returns their paths. Notes that belong to a section (power, the
-    runs marked ≈ blind) are printed under it and in the LaTeX caption, the others on top."""
+    """Writes `<out>/ablation_table.{md,csv,tex}`, `<out>/ablation_seeds.csv` (per run) and the
+    PNG figures (per category, per level, forest of the Δ vs default); returns their paths.
+    Notes that belong to a section (power, the rows marked ≈ blind) are printed under it and in
+    the LaTeX caption, the others on top; with several seeds a row, the episode-level paired
+    comparisons follow the clean arm."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     main, clean = main_frame(table), display_frame(table, "clean")
     ref = reference_frame(table) if reference else None
     under = {section: table.section_notes.get(section, []) for section in ("perturbed", "clean")}
     general = [n for n in table.notes if not any(n in notes for notes in under.values())]
-    md = [f"# Ablation table (suite {table.suite_hash})", "", LEGEND, ""]
+    md = [f"# Ablation table ({table.suite_label})", "", LEGEND, ""]
     md += [f"> note: {n}" for n in general] + ([""] if general else [])
     md += ["## Success under perturbation", "", _markdown(main), ""]
     md += [f"- {n}" for n in under["perturbed"]] + ([""] if under["perturbed"] else [])
     md += ["## Matched clean control arm", "", _markdown(clean), ""]
     md += [f"- {n}" for n in under["clean"]] + ([""] if under["clean"] else [])
+    if table.has_seeds:
+        md += ["## Episode-level paired comparisons within training seeds", "", PAIRS_LEGEND, ""]
+        md += [_markdown(pairs_frame(table)), ""]
     tex = ["% requires \\usepackage{booktabs}"]
     tex.append(
         _latex(
             main,
-            " ".join([f"Ablation table, suite {table.suite_hash}. {LEGEND}", *under["perturbed"]]),
+            " ".join([f"Ablation table, {table.suite_label}. {LEGEND}", *under["perturbed"]]),
             "tab:ablation",
             axis_rows=True,
         )
@@ -157,6 +186,8 @@ def write_table(
             axis_rows=True,
         )
     )
+    if table.has_seeds:
+        tex.append(_latex(pairs_frame(table), PAIRS_LEGEND, "tab:ablation-pairs", axis_rows=True))
     if ref is not None:
         title = f"Beside published figures — {REFERENCE_LABEL}"
         md += [
@@ -177,11 +208,16 @@ def write_table(
             )
         )
     paths = WrittenTable(
-        out / "ablation_table.md", out / "ablation_table.csv", out / "ablation_table.tex", []
+        out / "ablation_table.md",
+        out / "ablation_table.csv",
+        out / "ablation_table.tex",
+        [],
+        out / "ablation_seeds.csv",
     )
     atomic_write_text(paths.markdown, "\n".join(md))
     atomic_write_text(paths.latex, "\n\n".join(tex) + "\n")
     atomic_write_text(paths.csv, tidy_frame(table, reference).to_csv(index=False))
+    atomic_write_text(paths.seeds_csv, seeds_frame(table).to_csv(index=False))
     paths.plots = [
         plot_categories(table, out / "ablation_categories.png"),
         plot_levels(table, out / "ablation_levels.png"),
@@ -212,7 +248,8 @@ class TableReport:
             lines += _markdown(ref).splitlines()
         lines += [f"note: {n}" for n in self.table.notes]
         w = self.written
-        lines += ["wrote " + ", ".join(str(p) for p in (w.markdown, w.csv, w.latex, *w.plots))]
+        files = (w.markdown, w.csv, w.seeds_csv, w.latex, *w.plots)
+        lines += ["wrote " + ", ".join(str(p) for p in files if p is not None)]
         return lines
 
 

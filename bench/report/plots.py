@@ -1,12 +1,17 @@
 """PNG figures of the ablation table, drawn to go into a paper and to be read at 100 % zoom.
 
 - `ablation_categories.png`: success per category (In-domain avg, each perturbation category,
-  Total) as small multiples side by side, runs as labelled rows, 95 % Wilson whiskers; with twenty
-  runs a dodged bar chart is unreadable, a dot plot with one row per run is not.
+  Total) as small multiples side by side, rows (configurations) as labelled lines, each with its
+  cell's 95 % interval (Student-t over seeds with >= 2 seeds, else Wilson) and, beside it, one
+  small hollow point per training seed; with twenty rows a dodged bar chart is unreadable, a dot
+  plot with one line per row is not.
 - `ablation_levels.png`: success against perturbation level, one small panel per category, one
-  line per run (Wilson whiskers with few runs, a band for the default run with many).
-- `ablation_forest.png`: a forest plot of Δ In-domain avg and Δ Total vs the default run, with
-  the paired Newcombe interval, rows grouped by axis.
+  line per row (whiskers and per-seed points with few rows, a band for the default with many).
+- `ablation_forest.png`: a forest plot of Δ In-domain avg and Δ Total vs the default row with
+  the interval of the test the table shows (Welch over seeds, or Newcombe between checkpoints)
+  and, for seed-level rows, each seed's rate minus the default's mean, rows grouped by axis.
+
+Titles name the suite by its name and hash (`quick_push (a931d8ea66236fe1)`).
 
 Every figure is at most MAX_WIDTH_PX wide at DPI (save_figure enforces it), uses the same colour
 per axis and the same marker and line style per run, and keeps its legend outside the data.
@@ -47,8 +52,9 @@ FONTS = {
 }
 MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 LINESTYLES = ("-", "--", ":", "-.")
-WHISKER_RUNS = 6  # up to this many runs the level lines carry their Wilson whiskers
+WHISKER_RUNS = 6  # up to this many rows the level lines carry their whiskers and seed points
 DEFAULT_COLOUR, REFERENCE_COLOUR = "black", "0.45"
+SEED_OFFSET = 0.3  # per-seed points sit this far below their row's interval (rows are 1 apart)
 
 
 def save_figure(fig: plt.Figure, path: Path, max_width_px: int | None = None) -> Path:
@@ -92,16 +98,16 @@ class RunStyle:
 
 def run_styles(table: AblationTable) -> dict[str, RunStyle]:
     """Colour per axis (black for the default, grey for the references), marker and line style
-    per run inside its axis: the same run looks the same in every figure."""
+    per row inside its axis, keyed by row name: the same row looks the same in every figure."""
     palette = [c for i, c in enumerate(plt.get_cmap("tab10").colors) if i != 7]  # 7 is grey
     colours: dict[str, Any] = {}
     styles, seen = {}, {}
-    for run_id, axis in zip(table.runs["run_id"], table.runs["axis"], strict=True):
+    for name, axis in zip(table.rows["name"], table.rows["axis"], strict=True):
         if axis not in colours:
             special = {"default": DEFAULT_COLOUR, "reference": REFERENCE_COLOUR}
             colours[axis] = special.get(axis, palette[len(colours) % len(palette)])
         k = seen[axis] = seen.get(axis, -1) + 1
-        styles[run_id] = RunStyle(
+        styles[name] = RunStyle(
             colours[axis], MARKERS[k % len(MARKERS)], LINESTYLES[k % len(LINESTYLES)]
         )
     return styles
@@ -109,27 +115,26 @@ def run_styles(table: AblationTable) -> dict[str, RunStyle]:
 
 @dataclass(frozen=True)
 class Row:
-    """One row of a dot or forest plot: an axis heading (run_id None) or a run."""
+    """One line of a dot or forest plot: an axis heading (key None) or a table row."""
 
     y: int
     label: str
-    run_id: str | None
+    key: str | None
+    """The table row's name, None for a heading."""
     axis: str
 
 
 def grouped_rows(table: AblationTable, exclude: frozenset[str] = frozenset()) -> list[Row]:
-    """The table's runs top to bottom with a heading row before each axis, as in the table."""
+    """The table's rows top to bottom with a heading line before each axis, as in the table."""
     rows: list[Row] = []
     previous = None
-    for run_id, name, axis in zip(
-        table.runs["run_id"], table.runs["name"], table.runs["axis"], strict=True
-    ):
-        if run_id in exclude:
+    for name, axis in zip(table.rows["name"], table.rows["axis"], strict=True):
+        if name in exclude:
             continue
         if axis != previous:
             rows.append(Row(len(rows), axis.replace("_", " "), None, axis))
             previous = axis
-        rows.append(Row(len(rows), run_label(table, name), run_id, axis))
+        rows.append(Row(len(rows), run_label(table, name), name, axis))
     return rows
 
 
@@ -138,7 +143,7 @@ def _row_guides(ax: plt.Axes, rows: list[Row]) -> None:
     so a row can be followed across a wide figure."""
     ax.grid(False, axis="y")
     for row in rows:
-        if row.run_id is not None:
+        if row.key is not None:
             ax.axhline(row.y, color="0.92", linewidth=0.6, zorder=0)
         elif row.y:
             ax.axhline(row.y - 0.5, color="0.7", linewidth=0.8, zorder=1)
@@ -146,11 +151,9 @@ def _row_guides(ax: plt.Axes, rows: list[Row]) -> None:
 
 def _label_rows(ax: plt.Axes, rows: list[Row]) -> None:
     """Run names as y tick labels (indented), axis headings bold; the first row on top."""
-    ax.set_yticks(
-        [r.y for r in rows], [r.label if r.run_id is None else f"  {r.label}" for r in rows]
-    )
+    ax.set_yticks([r.y for r in rows], [r.label if r.key is None else f"  {r.label}" for r in rows])
     for tick, row in zip(ax.get_yticklabels(), rows, strict=True):
-        if row.run_id is None:
+        if row.key is None:
             tick.set_fontweight("bold")
     ax.set_ylim(len(rows) - 0.5, -0.5)
     ax.tick_params(axis="y", length=0)
@@ -205,27 +208,52 @@ def _category_panels(table: AblationTable) -> list[tuple[str, str, str]]:
 
 
 def _reference_lines(ax: plt.Axes, table: AblationTable, panel: pd.DataFrame) -> None:
-    """Vertical lines at the default run's and the blind control's rate in one panel."""
-    rates = panel.set_index("run_id")["rate"]
+    """Vertical lines at the default row's and the blind control's rate in one panel."""
+    rates = panel.set_index("name")["rate"]
     lines = (
-        (table.default_run_id, DEFAULT_COLOUR, ":"),
-        (table.blind_run_id, REFERENCE_COLOUR, "--"),
+        (table.default_name, DEFAULT_COLOUR, ":"),
+        (table.blind_name, REFERENCE_COLOUR, "--"),
     )
-    for run_id, colour, style in lines:
-        if run_id is not None and run_id in rates and not np.isnan(rates[run_id]):
-            ax.axvline(100 * rates[run_id], color=colour, linestyle=style, linewidth=1.2, zorder=1)
+    for name, colour, style in lines:
+        if name is not None and name in rates and not np.isnan(rates[name]):
+            ax.axvline(100 * rates[name], color=colour, linestyle=style, linewidth=1.2, zorder=1)
+
+
+def _seed_points(
+    ax: plt.Axes, y: float, rates: np.ndarray, style: RunStyle, shift: float = 0.0
+) -> None:
+    """A row's per-seed values (fractions, minus `shift`) as small hollow points just below its
+    interval, so the spread of the seeds is seen beside the pooled interval."""
+    ax.plot(100 * (rates - shift), np.full(len(rates), y + SEED_OFFSET), linestyle="",
+            marker=style.marker, markersize=3.2, markerfacecolor="white",
+            markeredgecolor=style.colour, markeredgewidth=0.9, alpha=0.9, zorder=3)  # fmt: skip
+
+
+def _seed_rates(table: AblationTable, group: str, column: str) -> dict[str, np.ndarray]:
+    """Per row with >= 2 seeds in the cell, its per-seed rates (runs with a valid episode)."""
+    s = table.seed_cells
+    s = s[(s["group"] == group) & (s["column"] == column) & (s["n_valid"] > 0)]
+    rates = {name: g["rate"].to_numpy(dtype=float) for name, g in s.groupby("name", sort=False)}
+    return {name: r for name, r in rates.items() if len(r) >= 2}
 
 
 def _dot_panel(
-    ax: plt.Axes, table: AblationTable, panel: pd.DataFrame, rows: list[Row], styles: dict
+    ax: plt.Axes,
+    table: AblationTable,
+    panel: pd.DataFrame,
+    rows: list[Row],
+    styles: dict,
+    seeds: dict[str, np.ndarray],
 ) -> None:
-    """One category: a point with its Wilson whisker per run row."""
+    """One category: a point with its interval per row, and its seeds' points beside it."""
     for row, cell in _run_rows(panel, rows):
         if cell["n_valid"] == 0:
             continue
         whiskers = (cell["rate"], cell["ci_low"], cell["ci_high"])
-        _interval_point(ax, row.y, whiskers, styles[row.run_id], markersize=5, elinewidth=1.2,
+        _interval_point(ax, row.y, whiskers, styles[row.key], markersize=5, elinewidth=1.2,
                         capsize=2)  # fmt: skip
+        if row.key in seeds:
+            _seed_points(ax, row.y, seeds[row.key], styles[row.key])
     _reference_lines(ax, table, panel)
     ax.set_xlim(-3, 103)
     ax.set_xticks([0, 50, 100])
@@ -236,9 +264,9 @@ def _dot_panel(
 def _reference_legend(fig: plt.Figure, table: AblationTable, extra: list[Line2D]) -> None:
     """The legend below the panels: what the reference lines and whiskers are."""
     handles = list(extra)
-    if table.default_run_id is not None:
-        handles.append(Line2D([], [], color=DEFAULT_COLOUR, linestyle=":", label="default run"))
-    if table.blind_run_id is not None:
+    if table.default_name is not None:
+        handles.append(Line2D([], [], color=DEFAULT_COLOUR, linestyle=":", label="default row"))
+    if table.blind_name is not None:
         handles.append(
             Line2D([], [], color=REFERENCE_COLOUR, linestyle="--", label="blind control")
         )
@@ -248,7 +276,8 @@ def _reference_legend(fig: plt.Figure, table: AblationTable, extra: list[Line2D]
 
 def plot_categories(table: AblationTable, path: Path) -> Path:
     """Small multiples, one panel per category (In-domain avg, categories, Total) side by side:
-    each run a labelled row with its success and 95 % Wilson whisker."""
+    each table row a labelled line with its success and 95 % interval (t over seeds, or Wilson
+    with one seed), and its seeds' own rates as small hollow points beside it."""
     panels = _category_panels(table)
     if not panels:
         return _message_figure(path, "Success per category", "no episodes to plot")
@@ -266,32 +295,54 @@ def plot_categories(table: AblationTable, path: Path) -> Path:
         )
         for ax, (group, column, title) in zip(axes[0], panels, strict=True):
             cells = table.cells[(table.cells["group"] == group) & (table.cells["column"] == column)]
-            _dot_panel(ax, table, cells, rows, styles)
+            seeds = _seed_rates(table, group, column)
+            _dot_panel(ax, table, cells, rows, styles, seeds)
             _row_guides(ax, rows)
             ax.set_title(title)
         _label_rows(axes[0][0], rows)
         _space_panels(fig)
         # An axes label, not fig.supxlabel: constrained layout stacks the legend below it.
         axes[0][len(panels) // 2].set_xlabel("success (%)")
-        whisker = Line2D([], [], color="0.3", marker="o", label="success, 95 % Wilson interval")
-        _reference_legend(fig, table, [whisker])
-        fig.suptitle(f"Success per perturbation category (suite {table.suite_hash})")
+        _reference_legend(fig, table, _interval_handles(table, "success"))
+        fig.suptitle(f"Success per perturbation category ({table.suite_label})")
         return save_figure(fig, path, MAX_WIDTH_PX)
+
+
+def _interval_handles(table: AblationTable, what: str) -> list[Line2D]:
+    """Legend entries of the interval (its kind depends on the seeds) and of a seed's point."""
+    if not table.has_seeds:
+        return [Line2D([], [], color="0.3", marker="o", label=f"{what}, 95 % Wilson interval")]
+    label = f"{what}: mean of seeds, 95 % t interval (Wilson with one seed)"
+    seed = Line2D([], [], color="0.3", marker="o", linestyle="", markersize=3.2,
+                  markerfacecolor="white", label="one training seed")  # fmt: skip
+    return [Line2D([], [], color="0.3", marker="o", label=label), seed]
 
 
 # -- success against level -----------------------------------------------------------------------
 
 
+def _level_seed_points(ax: plt.Axes, seeds: pd.DataFrame, x_shift: float, style: RunStyle) -> None:
+    """A row's per-seed rates at each level (hollow points), where it has >= 2 seeds there."""
+    seeds = seeds[seeds["n_valid"] > 0]
+    several = seeds.groupby("level")["rate"].transform("size") >= 2
+    seeds = seeds[several]
+    ax.plot(seeds["level"].to_numpy(dtype=float) + x_shift, _percent(seeds["rate"]),
+            linestyle="", marker=style.marker, markersize=3.0, markerfacecolor="white",
+            markeredgecolor=style.colour, markeredgewidth=0.8, alpha=0.8, zorder=2)  # fmt: skip
+
+
 def _level_lines(
-    ax: plt.Axes, table: AblationTable, sub: pd.DataFrame, styles: dict, whiskers: bool
+    ax: plt.Axes, table: AblationTable, category: str, styles: dict, whiskers: bool
 ) -> None:
-    """One category panel: a line per run over the levels (whiskers, or the default's band)."""
-    runs = list(zip(table.runs["run_id"], table.runs["name"], strict=True))
-    for k, (run_id, name) in enumerate(runs):
-        run = sub[(sub["run_id"] == run_id) & (sub["n_valid"] > 0)].sort_values("level")
+    """One category panel: a line per row over the levels (whiskers and the seeds' points, or
+    the default's band)."""
+    sub = table.levels[table.levels["category"] == category]
+    names = list(table.rows["name"])
+    for k, name in enumerate(names):
+        run = sub[(sub["name"] == name) & (sub["n_valid"] > 0)].sort_values("level")
         if run.empty:
             continue
-        style, is_default = styles[run_id], run_id == table.default_run_id
+        style, is_default = styles[name], name == table.default_name
         x, y = run["level"].to_numpy(dtype=float), _percent(run["rate"])
         line = {
             "color": style.colour,
@@ -303,9 +354,12 @@ def _level_lines(
             "label": run_label(table, name),
         }
         if whiskers:
-            dodge = (k - (len(runs) - 1) / 2) * 0.04
+            dodge = (k - (len(names) - 1) / 2) * 0.04
             err = _whiskers(run["rate"], run["ci_low"], run["ci_high"])
             ax.errorbar(x + dodge, y, yerr=err, capsize=2, elinewidth=0.9, **line)
+            s = table.seed_levels
+            _level_seed_points(ax, s[(s["name"] == name) & (s["category"] == category)], dodge,
+                               style)  # fmt: skip
             continue
         ax.plot(x, y, **line)
         if is_default:
@@ -332,16 +386,17 @@ def _run_legend(fig: plt.Figure, axes: np.ndarray) -> None:
 
 
 def plot_levels(table: AblationTable, path: Path) -> Path:
-    """One small panel per category: success against perturbation level, one line per run."""
+    """One small panel per category: success against perturbation level, one line per row."""
     if not table.categories or table.levels.empty:
         return _message_figure(path, "Success against level", "no perturbed episodes to plot")
     categories, styles = table.categories, run_styles(table)
     cols = min(4, len(categories))
     rows = -(-len(categories) // cols)
-    whiskers = len(table.runs) <= WHISKER_RUNS
-    legend_in = 2.6 if len(table.runs) <= 24 else 5.0
+    n_rows = len(table.rows)
+    whiskers = n_rows <= WHISKER_RUNS
+    legend_in = 2.6 if n_rows <= 24 else 5.0
     width = min(MAX_WIDTH_IN, 3.4 * cols + legend_in)
-    height = max(3.3 * rows + 1.0, 0.24 * min(len(table.runs), 24) + 1.5)
+    height = max(3.3 * rows + 1.0, 0.24 * min(n_rows, 24) + 1.5)
     levels = sorted(set(table.levels["level"]))
     with _style():
         fig, axes = plt.subplots(
@@ -354,8 +409,7 @@ def plot_levels(table: AblationTable, path: Path) -> Path:
             layout="constrained",
         )
         for ax, category in zip(axes.flat, categories, strict=False):
-            sub = table.levels[table.levels["category"] == category]
-            _level_lines(ax, table, sub, styles, whiskers)
+            _level_lines(ax, table, category, styles, whiskers)
             ax.set_title(category)
             ax.set_ylim(-3, 103)
             ax.set_xticks(levels)
@@ -367,10 +421,14 @@ def plot_levels(table: AblationTable, path: Path) -> Path:
         fig.supxlabel("perturbation level")
         fig.supylabel("success under perturbation (%)")
         _run_legend(fig, axes)
+        interval = "95 % t interval over seeds" if table.has_seeds else "95 % Wilson interval"
         what = (
-            "95 % Wilson whiskers" if whiskers else "band: the default run's 95 % Wilson interval"
+            f"whiskers: {interval}" + (", hollow points: seeds" if table.has_seeds else "")
+            if whiskers
+            else f"band: the default row's {interval}"
         )
-        fig.suptitle(f"Success against perturbation level ({what})")
+        # Two lines: one would run into the legend in a figure of one or two panels.
+        fig.suptitle(f"Success against perturbation level, {table.suite_label}\n({what})")
         return save_figure(fig, path, MAX_WIDTH_PX)
 
 
@@ -380,57 +438,100 @@ def plot_levels(table: AblationTable, path: Path) -> Path:
 FOREST_PANELS = (("in_domain", "average", "Δ In-domain avg"), ("perturbed", "total", "Δ Total"))
 
 
-def _forest_limits(deltas: pd.DataFrame) -> tuple[float, float]:
-    """Shared x limits (percentage points): every interval and 0, padded, on a 10 pp grid, so the
-    two panels compare on one scale without empty space on one side."""
-    low = 100 * np.nanmin(np.append(deltas["delta_ci_low"].to_numpy(dtype=float), 0.0))
-    high = 100 * np.nanmax(np.append(deltas["delta_ci_high"].to_numpy(dtype=float), 0.0))
+def _forest_limits(deltas: pd.DataFrame, points: list[np.ndarray]) -> tuple[float, float]:
+    """Shared x limits (percentage points): every interval, every seed's point and 0, padded, on
+    a 10 pp grid, so the two panels compare on one scale without empty space on one side."""
+    values = [deltas["delta_ci_low"].to_numpy(dtype=float),
+              deltas["delta_ci_high"].to_numpy(dtype=float), *points, np.zeros(1)]  # fmt: skip
+    every = np.concatenate(values)
+    low, high = 100 * np.nanmin(every), 100 * np.nanmax(every)
     return float(10 * np.floor((low - 3) / 10)), float(10 * np.ceil((high + 3) / 10))
 
 
 def _run_rows(frame: pd.DataFrame, rows: list[Row]) -> Iterator[tuple[Row, pd.Series]]:
-    """(row, its run's line of `frame`) for every row of a run that `frame` has."""
-    by_run = frame.set_index("run_id")
+    """(row, its line of `frame`, keyed by `name`) for every table row that `frame` has."""
+    by_name = frame.set_index("name")
     for row in rows:
-        if row.run_id is not None and row.run_id in by_run.index:
-            yield row, by_run.loc[row.run_id]
+        if row.key is not None and row.key in by_name.index:
+            yield row, by_name.loc[row.key]
 
 
 def _interval_point(
     ax: plt.Axes, y: float, whiskers: tuple[float, float, float], style: RunStyle, **kw: Any
 ) -> None:
-    """A run's point at 100 x value with its (low, high) interval as a horizontal whisker."""
+    """A row's point at 100 x value with its (low, high) interval as a horizontal whisker."""
     value, low, high = whiskers
     ax.errorbar([100 * value], [y], xerr=_whiskers(value, low, high), fmt=style.marker,
                 color=style.colour, zorder=3, **kw)  # fmt: skip
 
 
-def _forest_panel(ax: plt.Axes, deltas: pd.DataFrame, rows: list[Row], styles: dict) -> None:
-    """One column: each run's Δ vs the default with its Newcombe whisker; filled when p < 0.05."""
+def _forest_seeds(table: AblationTable, group: str, column: str) -> dict[str, np.ndarray]:
+    """Per row compared at the seed level in one cell, each seed's rate minus the default's mean
+    of seeds: the points whose mean is the row's Δ."""
+    d = table.deltas
+    welch = d[(d["group"] == group) & (d["column"] == column) & (d["test"] == "welch")]
+    if welch.empty:
+        return {}
+    cells = table.cells
+    default = cells[(cells["name"] == table.default_name) & (cells["group"] == group)
+                    & (cells["column"] == column)]["seed_mean"]  # fmt: skip
+    seeds = _seed_rates(table, group, column)
+    mean = float(default.iloc[0])
+    return {name: seeds[name] - mean for name in welch["name"] if name in seeds}
+
+
+def _forest_panel(
+    ax: plt.Axes, deltas: pd.DataFrame, rows: list[Row], styles: dict, seeds: dict
+) -> None:
+    """One column: each row's Δ vs the default with the interval of its test (filled when
+    p < 0.05), and its seeds' points beside it."""
     for row, d in _run_rows(deltas, rows):
-        if not d["n_pairs"]:
+        if pd.isna(d["delta"]):
             continue
-        style = styles[row.run_id]
+        style = styles[row.key]
         face = style.colour if d["significant"] else "white"
         whiskers = (d["delta"], d["delta_ci_low"], d["delta_ci_high"])
         _interval_point(ax, row.y, whiskers, style, markersize=6, markerfacecolor=face,
                         elinewidth=1.4, capsize=2.5)  # fmt: skip
+        if row.key in seeds:
+            _seed_points(ax, row.y, seeds[row.key], style)
     ax.axvline(0, color="black", linewidth=1.0, zorder=2)
     ax.grid(True, axis="x")
 
 
+def _forest_handles(table: AblationTable) -> list[Line2D]:
+    """What the forest plot's whiskers, fills and hollow points are."""
+    if table.has_seeds:
+        interval = "Welch 95 % interval over seeds (Newcombe, ckpt)"
+    else:
+        interval = "Newcombe 95 % interval (paired, checkpoints)"
+    handles = [
+        Line2D([], [], color="0.3", marker="o", linestyle="-", label=interval),
+        Line2D([], [], color="0.3", marker="o", linestyle="", label="p < 0.05"),
+        Line2D([], [], color="0.3", marker="o", linestyle="", markerfacecolor="white",
+               label="p ≥ 0.05"),
+    ]  # fmt: skip
+    if table.has_seeds:
+        handles.append(Line2D([], [], color="0.3", marker="o", linestyle="", markersize=3.2,
+                              markerfacecolor="white", label="a seed − default mean"))  # fmt: skip
+    return handles
+
+
 def plot_forest(table: AblationTable, path: Path) -> Path:
-    """Forest plot: Δ In-domain avg and Δ Total vs the default run per run (paired Newcombe 95 %
-    interval), two panels side by side, rows grouped by axis, a vertical line at 0."""
-    title = "Paired difference vs the default run"
-    if table.default_run_id is None or table.deltas.empty:
-        return _message_figure(path, title, "no run named 'default': no paired differences")
-    rows = grouped_rows(table, exclude=frozenset({table.default_run_id}))
+    """Forest plot: Δ In-domain avg and Δ Total vs the default row per row (Welch interval over
+    seeds, or the paired Newcombe interval between checkpoints), two panels side by side, rows
+    grouped by axis, a vertical line at 0, the seeds' points beside seed-level rows."""
+    title = "Difference vs the default row"
+    if table.default_name is None or table.deltas.empty:
+        return _message_figure(path, title, "no run named 'default': no differences")
+    rows = grouped_rows(table, exclude=frozenset({table.default_name}))
     styles = run_styles(table)
     panels = [p for p in FOREST_PANELS if p[1] in table.columns(p[0])]
+    seeds = {(g, c): _forest_seeds(table, g, c) for g, c, _ in panels}
     d = table.deltas
-    shown = d[(d["n_pairs"] > 0) & d["column"].isin([p[1] for p in panels])]
-    limits = _forest_limits(shown[shown["group"].isin([p[0] for p in panels])])
+    shown = d[d["delta"].notna() & d["column"].isin([p[1] for p in panels])]
+    points = [v for by_row in seeds.values() for v in by_row.values()]
+    limits = _forest_limits(shown[shown["group"].isin([p[0] for p in panels])], points)
     label_in = _label_width_in(rows)
     with _style():
         fig, axes = plt.subplots(
@@ -443,29 +544,15 @@ def plot_forest(table: AblationTable, path: Path) -> Path:
             figsize=(min(MAX_WIDTH_IN, label_in + 4.8 * len(panels)), _rows_height_in(rows)),
         )
         for ax, (group, column, label) in zip(axes[0], panels, strict=True):
-            sub = table.deltas[
-                (table.deltas["group"] == group) & (table.deltas["column"] == column)
-            ]
-            _forest_panel(ax, sub, rows, styles)
+            sub = d[(d["group"] == group) & (d["column"] == column)]
+            _forest_panel(ax, sub, rows, styles, seeds[(group, column)])
             _row_guides(ax, rows)
             ax.set_title(label)
-            ax.set_xlabel("Δ success vs default (pp), matched episodes")
+            ax.set_xlabel("Δ success vs default (pp)")
         axes[0][0].set_xlim(*limits)
         _label_rows(axes[0][0], rows)
         _space_panels(fig)
-        handles = [
-            Line2D([], [], color="0.3", marker="o", linestyle="-", label="Newcombe 95 % interval"),
-            Line2D([], [], color="0.3", marker="o", linestyle="", label="McNemar p < 0.05"),
-            Line2D(
-                [],
-                [],
-                color="0.3",
-                marker="o",
-                linestyle="",
-                markerfacecolor="white",
-                label="p ≥ 0.05",
-            ),
-        ]
-        fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
-        fig.suptitle(f"{title} (suite {table.suite_hash})")
+        handles = _forest_handles(table)
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False)
+        fig.suptitle(f"{title} ({table.suite_label})")
         return save_figure(fig, path, MAX_WIDTH_PX)

@@ -1,38 +1,56 @@
-"""The ablation table: success per in-domain task and per perturbation category for every run of
-one suite, with Wilson intervals, paired McNemar tests against the default run, the matched clean
-control arm, and optionally the report's published figures beside ours.
+"""The ablation table: success per in-domain task and per perturbation category for every row
+(configuration) of one suite, with the training seed as the replicate, comparisons against the
+default row and the blind control, the matched clean arm, and optionally the report's published
+figures beside ours.
 
 Definitions (the Markdown file repeats them):
-- A cell counts episodes; `n_errors` of them ended in an error and are shown, never counted as
-  failures: rate = n_success / n_valid with n_valid = n_episodes - n_errors.
-- In-domain columns use the `in_domain` episodes (either arm); "average" pools them, which is the
-  mean of the per-task rates when every task has the same number of episodes, as in a suite.
-- Category columns use arm `perturbed`; "Total" pools every perturbed episode (the mean over all
-  perturbation variants, as LIBERO-Plus defines it). The `clean` group is the same variants'
-  clean twins.
-- Δ vs default is the paired difference over matched episodes (same variant, arm and seed, neither
-  an error), with Newcombe's paired interval and the exact McNemar p-value; `*` marks p < 0.05.
-- vs blind is the same paired comparison against the run named `blind` (the convolutional BC
-  baseline without images): a policy whose in-domain success is not significantly above it has
-  not shown that it uses its images, so its name is marked `(≈ blind)`.
-- Under each section the table states the smallest paired difference its sample sizes detect
-  against the default (alpha 0.05 two-sided, power 0.8, Connor's McNemar approximation), so a
-  missing `*` can be read as "no difference" or "too few episodes to tell".
+- A row is a configuration: the runs of one name, one per training seed (`bench.report.selection`
+  says which runs and what happens to reruns). A run's cell counts episodes; `n_errors` of them
+  ended in an error and are shown, never counted as failures: rate = n_success / n_valid with
+  n_valid = n_episodes - n_errors.
+- The training seed is the unit. A row with >= 2 seeds shows the mean of its per-seed rates and
+  a 95 % Student-t interval over those rates (k - 1 degrees of freedom, clipped to [0, 1]); its
+  Δ vs the default and vs blind is the difference of the per-seed means with Welch's unequal-
+  variance t-test (Welch–Satterthwaite df) and its interval, and `*` (p < 0.05) comes from that
+  test. Why: a seed is the independent replicate. Episodes of one checkpoint share its weights,
+  so Wilson intervals and McNemar tests over episodes measure one checkpoint and understate the
+  variance between seeds whenever seeds disagree (Colas et al. 2018, "How many random seeds?",
+  test per-seed performance with Welch's t-test; rliable, Agarwal et al. 2021, resamples runs,
+  not episodes). With 3 seeds the t quantile is 4.30: the price of honest intervals.
+- When a row, or the row it is compared with, has one run (one seed, or an untrained reference),
+  seed variance is not estimated: the cell is the pooled rate with the Wilson interval over its
+  episodes, and its Δ is a comparison of checkpoints: the paired difference over matched episodes
+  (same variant, arm and episode seed, neither an error) with Newcombe's paired interval and the
+  exact McNemar p-value. A table with one run per row says so at the top.
+- Episode-level pairs are kept inside training seeds: a run is matched with the other row's run
+  of the same training seed; two rows with no seed in common are matched on their first runs when
+  one of them has a single run (so no episode is counted twice). These paired counts, summed over
+  the matched seed pairs, are always in the `pair_*` columns (and a section of the Markdown when
+  any row has several seeds), beside the seed-level test.
+- In-domain columns use the `in_domain` episodes (either arm); "average" pools them per run.
+  Category columns use arm `perturbed`; "Total" pools every perturbed episode of a run (the mean
+  over all perturbation variants, as LIBERO-Plus defines it). The `clean` group is the same
+  variants' clean twins.
+- vs blind is the same comparison against the row named `blind` (the convolutional BC baseline
+  without images): a row whose in-domain success is not significantly above it has not shown
+  that it uses its images, so its name is marked `(≈ blind)`.
+- Under each section the table states the smallest difference vs the default its sample sizes
+  detect (alpha 0.05 two-sided, power 0.8): with seeds, a two-sample t-test on per-seed rates at
+  the pooled between-seed SD (noncentral t), for the rows' numbers of seeds; with one seed per
+  row, the paired difference between checkpoints (Connor's McNemar approximation). A missing `*`
+  can then be read as "no difference" or "too few seeds or episodes to tell".
 
 Columns appear for the tasks and categories the store holds episodes of. Rows are grouped by
 the run config's `axis` in the report's order (Fast-WAM `baseline` and the scripted `reference`
 last). The store is read in one covering-index scan that groups every run's episodes by variant,
-arm and seed into bit masks (one bit per run); counts and matched pairs against each reference run
-(default, blind) are then vectorised numpy and pandas over those groups, never Python loops over
-episodes.
+arm and seed into bit masks (one bit per run); counts and matched pairs against each reference
+run are then vectorised numpy and pandas over those groups, and seeds are pooled over per-run
+cells, never Python loops over episodes.
 """
 
 from __future__ import annotations
 
-import json
-import re
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -40,39 +58,46 @@ import pandas as pd
 from bench.core import stats
 from bench.core.errors import UserError
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN
-from bench.report.reference import (
-    ROW_ORDER,
-    PublishedRow,
-    load_reference,
-    published_for,
-    published_row_name,
+from bench.report import selection as sel
+from bench.report.reference import PublishedRow, load_reference, published_for
+from bench.report.table_model import (
+    AVERAGE,
+    BLIND_COLUMNS,
+    BLIND_ROW,
+    DEFAULT_ROW,
+    GROUPS,
+    NEAR_BLIND_MARK,
+    TOTAL,
+    AblationTable,
 )
 from bench.store import Store
 
-DEFAULT_ROW = "default"
-BLIND_ROW = "blind"  # the image-free control: a policy not above it has not shown it sees
-NEAR_BLIND_MARK = " (≈ blind)"
-BLIND_COLUMNS = {"in_domain": "vs blind (in-domain)", "perturbed": "vs blind (Total)"}
-AXIS_ORDER = (
-    "default",
-    "teacher",
-    "state_capacity",
-    "extraction_layer",
-    "future_target",
-    "state_loss",
-    "gradient",
-    "objective",
-    "interface",
-)
-TRAILING_AXES = ("baseline", "reference")  # Fast-WAM and the scripted expert close the table
-GROUPS = ("in_domain", "perturbed", "clean")
-AVERAGE, TOTAL = "average", "total"
+__all__ = [
+    "AVERAGE",
+    "BLIND_COLUMNS",
+    "BLIND_ROW",
+    "DEFAULT_ROW",
+    "TOTAL",
+    "AblationTable",
+    "build_table",
+    "display_frame",
+    "format_cell",
+    "format_delta",
+    "main_frame",
+    "pairs_frame",
+    "reference_frame",
+    "run_label",
+    "seeds_frame",
+    "tidy_frame",
+]
+
 COUNT_COLUMNS = ["n_episodes", "n_valid", "n_success"]
 PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]
 BLIND_PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_blind"]
 _ONLY_REFERENCE = "only_reference"  # the reference-only discordant count before it is renamed
 POWER = 0.8  # the power of the detectable differences the table states
 WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, assumed without pairs
+WELCH, MCNEMAR = "welch", "mcnemar"  # the test behind a Δ
 
 # One scan of the episodes in (variant, arm, seed) order (the episodes_by_variant index, no sort):
 # one row per matched episode group, with bit i of each mask standing for run i of
@@ -89,118 +114,7 @@ MASK_BITS = 62  # runs per scan: the masks are sums of distinct bits in a signed
 KEYS = ["arm", "category", "task", "level"]
 
 
-@dataclass
-class AblationTable:
-    """Everything the table shows, as tidy DataFrames (rates are fractions in [0, 1])."""
-
-    runs: pd.DataFrame
-    """One row per run in display order: run_id, name, axis, policy, config_hash, status."""
-    cells: pd.DataFrame
-    """run_id, name, axis, group, column, n_episodes, n_errors, n_valid, n_success, rate, ci_low,
-    ci_high; group is `in_domain` (columns: tasks + `average`), `perturbed` or `clean` (columns:
-    categories + `total`)."""
-    deltas: pd.DataFrame
-    """Per non-default run, group and column: n_pairs, both, only_run, only_default, delta,
-    delta_ci_low, delta_ci_high, p_value, significant (empty without a default run)."""
-    levels: pd.DataFrame
-    """Perturbed-arm success per run, category and level (same count and rate columns)."""
-    tasks: list[str]
-    """In-domain tasks, sorted."""
-    categories: list[str]
-    """Perturbation categories present, in the report's order, then any others sorted."""
-    suite_hash: str
-    """The suite every run of the table was evaluated on."""
-    default_run_id: str | None
-    """The run named `default`, or None when the store has none."""
-    notes: list[str] = field(default_factory=list)
-    """Things the reader must know (runs left out, missing default row, ...), the section notes
-    included."""
-    blind_deltas: pd.DataFrame = field(default_factory=pd.DataFrame)
-    """Like `deltas`, against the run named `blind` for every other run, with `only_blind` in
-    place of `only_default` (empty without a blind run)."""
-    blind_run_id: str | None = None
-    """The run named `blind`, or None when the store has none."""
-    near_blind: list[str] = field(default_factory=list)
-    """Names of the runs whose in-domain success is not significantly above the blind control's
-    (matched pairs exist, and p >= 0.05 or Δ <= 0)."""
-    section_notes: dict[str, list[str]] = field(default_factory=dict)
-    """Notes printed under one section: `perturbed` (the main table) or `clean`; the statements
-    of power and the runs marked ≈ blind."""
-
-    def columns(self, group: str) -> list[str]:
-        """Display columns of one group."""
-        return [*self.tasks, AVERAGE] if group == "in_domain" else [*self.categories, TOTAL]
-
-
-# -- building ------------------------------------------------------------------------------------
-
-
-def _axis_of(name: str, config_json: str) -> str:
-    if name == DEFAULT_ROW:
-        return "default"
-    axis = json.loads(config_json).get("axis") if config_json else None
-    return str(axis) if axis else "other"
-
-
-def _natural_key(text: str) -> tuple:
-    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
-
-
-def _row_sort_key(axis: str, name: str) -> tuple:
-    """Report axis order, unknown axes sorted after them, baseline and reference last; inside an
-    axis the report's row order, then natural order of the names."""
-    if axis in AXIS_ORDER:
-        axis_rank: tuple = (0, AXIS_ORDER.index(axis), "")
-    elif axis in TRAILING_AXES:
-        axis_rank = (2, TRAILING_AXES.index(axis), "")
-    else:
-        axis_rank = (1, 0, axis)
-    key = published_row_name(name)
-    published_rank = ROW_ORDER.index(key) if key in ROW_ORDER else len(ROW_ORDER)
-    return (*axis_rank, published_rank, _natural_key(name))
-
-
-def select_runs(store: Store, suite_hash: str | None = None) -> tuple[pd.DataFrame, list[str]]:
-    """The runs of one suite, one per name, in display order; and notes on what was left out.
-
-    Without `suite_hash` the suite of the most recently updated run is used. When a name occurs
-    twice (e.g. a config changed and was rerun), the most recently updated run keeps the name.
-    """
-    runs = store.runs_df()
-    if runs.empty:
-        raise UserError(f"{store.path}: the results store holds no runs yet; evaluate some first")
-    notes: list[str] = []
-    if suite_hash is None:
-        suite_hash = str(runs.sort_values("updated_at")["suite_hash"].iloc[-1])
-    else:
-        matching = sorted({h for h in runs["suite_hash"] if str(h).startswith(suite_hash)})
-        if len(matching) != 1:
-            found = ", ".join(sorted(set(runs["suite_hash"])))
-            raise UserError(
-                f"{store.path}: --suite-hash {suite_hash!r} matches {len(matching)} suites; "
-                f"expected exactly one of: {found}"
-            )
-        suite_hash = matching[0]
-    others = runs[runs["suite_hash"] != suite_hash]
-    if len(others):
-        notes.append(
-            f"{len(others)} run(s) on other suites left out (suite hashes: "
-            f"{', '.join(sorted(set(others['suite_hash'])))}); choose one with --suite-hash"
-        )
-    runs = runs[runs["suite_hash"] == suite_hash].sort_values("updated_at")
-    dupes = runs[runs.duplicated("name", keep="last")]
-    for _, row in dupes.iterrows():
-        notes.append(f"run {row.run_id} also named {row['name']!r} left out: a newer run has it")
-    runs = runs.drop_duplicates("name", keep="last").copy()
-    for _, row in runs[runs["status"] != "done"].iterrows():
-        notes.append(f"run {row['name']!r} ({row.run_id}) has status {row.status!r}: partial")
-    runs["axis"] = [_axis_of(n, c) for n, c in zip(runs["name"], runs["config_json"], strict=True)]
-    order = sorted(
-        range(len(runs)), key=lambda i: _row_sort_key(runs["axis"].iloc[i], runs["name"].iloc[i])
-    )
-    runs = runs.iloc[order].reset_index(drop=True)
-    keep = ["run_id", "name", "axis", "policy", "config_hash", "code_version", "status"]
-    return runs[keep + ["suite_hash"]], notes
+# -- counting ------------------------------------------------------------------------------------
 
 
 def _with_rates(df: pd.DataFrame) -> pd.DataFrame:
@@ -214,66 +128,49 @@ def _with_rates(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
-def _group_frames(df: pd.DataFrame, values: list[str]) -> pd.DataFrame:
-    """Sums `values` of per-(run, arm, category, task[, level]) rows into the table's groups.
+def _group_frames(df: pd.DataFrame, values: list[str], key: str = "run_id") -> pd.DataFrame:
+    """Sums `values` of per-(key, arm, category, task[, level]) rows into the table's groups.
 
-    Returns run_id, group, column and the summed values.
+    Returns key, group, column and the summed values.
     """
     in_domain = df["category"] == IN_DOMAIN
     parts = []
     idm = df[in_domain]
     parts.append(
-        idm.groupby(["run_id", "task"], as_index=False)[values]
+        idm.groupby([key, "task"], as_index=False)[values]
         .sum()
         .rename(columns={"task": "column"})
         .assign(group="in_domain")
     )
     parts.append(
-        idm.groupby("run_id", as_index=False)[values]
-        .sum()
-        .assign(column=AVERAGE, group="in_domain")
+        idm.groupby(key, as_index=False)[values].sum().assign(column=AVERAGE, group="in_domain")
     )
     for arm in ("perturbed", "clean"):
         sub = df[~in_domain & (df["arm"] == arm)]
         parts.append(
-            sub.groupby(["run_id", "category"], as_index=False)[values]
+            sub.groupby([key, "category"], as_index=False)[values]
             .sum()
             .rename(columns={"category": "column"})
             .assign(group=arm)
         )
-        parts.append(
-            sub.groupby("run_id", as_index=False)[values].sum().assign(column=TOTAL, group=arm)
-        )
+        parts.append(sub.groupby(key, as_index=False)[values].sum().assign(column=TOTAL, group=arm))
     return pd.concat(parts, ignore_index=True)
 
 
 def _complete(
-    df: pd.DataFrame, run_ids: list[str], table_columns: dict[str, list[str]], values: list[str]
+    df: pd.DataFrame,
+    ids: list[str],
+    table_columns: dict[str, list[str]],
+    values: list[str],
+    key: str = "run_id",
 ) -> pd.DataFrame:
-    """Every (run, group, column) of the table, with zero counts where nothing was recorded."""
+    """Every (key, group, column) of the table, with zero counts where nothing was recorded."""
     index = pd.MultiIndex.from_tuples(
-        [(r, g, c) for r in run_ids for g in GROUPS for c in table_columns[g]],
-        names=["run_id", "group", "column"],
+        [(r, g, c) for r in ids for g in GROUPS for c in table_columns[g]],
+        names=[key, "group", "column"],
     )
-    full = df.set_index(["run_id", "group", "column"])[values].reindex(index, fill_value=0)
+    full = df.set_index([key, "group", "column"])[values].reindex(index, fill_value=0)
     return full.reset_index()
-
-
-def _deltas(pairs: pd.DataFrame, only_reference: str = "only_default") -> pd.DataFrame:
-    """Paired differences, Newcombe intervals and McNemar p-values from summed pair counts;
-    `only_reference` names the column of pairs only the reference run won."""
-    df = pairs.copy()
-    for col in [*PAIR_COLUMNS[:3], only_reference]:
-        df[col] = df[col].astype("int64")
-    has = df["n_pairs"] > 0
-    only_ref = df[only_reference]
-    df["delta"] = stats.rate(df["only_run"] - only_ref, df["n_pairs"])
-    df["delta_ci_low"], df["delta_ci_high"] = stats.paired_difference_interval(
-        df["both"], df["only_run"], only_ref, df["n_pairs"]
-    )
-    df["p_value"] = np.where(has, stats.mcnemar_exact(df["only_run"], only_ref), np.nan)
-    df["significant"] = has & (df["p_value"] < stats.ALPHA)
-    return df
 
 
 def _ordered_categories(found: set[str]) -> list[str]:
@@ -302,15 +199,16 @@ def _long(
 def _pair_long(
     groups: pd.DataFrame,
     chunk: list[str],
-    reference: int,
     runs: list[int],
+    partners: list[int],
     valid: np.ndarray,
     won: np.ndarray,
 ) -> pd.DataFrame:
-    """Matched-pair counts of the chunk's `runs` against its run `reference` (column indexes into
-    the [rows, runs] bit matrices), summed per (run, arm, category, task)."""
-    paired = valid[:, runs] & valid[:, [reference]]
-    run_won, ref_won = won[:, runs], won[:, [reference]]
+    """Matched-pair counts of the chunk's `runs` against their `partners` (run i against
+    partners[i]; column indexes into the [rows, runs] bit matrices), summed per (run, arm,
+    category, task)."""
+    paired = valid[:, runs] & valid[:, partners]
+    run_won, ref_won = won[:, runs], won[:, partners]
     return _long(
         groups,
         [chunk[i] for i in runs],
@@ -323,22 +221,26 @@ def _pair_long(
 
 
 def _fetch_counts(
-    store: Store, run_ids: list[str], references: Sequence[str | None]
+    store: Store, run_ids: list[str], partners: dict[str, dict[str, str]]
 ) -> tuple[pd.DataFrame, dict[str, pd.DataFrame]]:
-    """Episode counts per (run, arm, category, task, level), and per reference run the
-    matched-pair counts of every other run against it per (run, arm, category, task).
+    """Episode counts per (run, arm, category, task, level), and per reference row the
+    matched-pair counts per (run, arm, category, task) of every run against its partner run of
+    that row (`partners[row][run_id]`).
 
-    The references (the default and the blind control; None entries are skipped) lead every
-    scan, so each chunk of MASK_BITS runs pairs its other runs with all of them from the same
-    masks; references are counted, and paired with each other, in the first scan only. Pairs
-    match on variant, arm and seed, and pair only episodes where neither ended in an error. The
-    pair frames have PAIR_COLUMNS with `only_reference` for the reference-only discordant count.
+    The partner runs lead every scan (so each chunk can pair against them) and are counted in the
+    first chunk only; the other runs fill the remaining mask bits, chunk by chunk. Pair frames
+    have PAIR_COLUMNS with `only_reference` for the reference-only discordant count.
     """
-    lead = list(dict.fromkeys(r for r in references if r is not None))
+    lead = [r for r in run_ids if any(r in p.values() for p in partners.values())]
+    if len(lead) >= MASK_BITS:
+        raise UserError(
+            f"{len(lead)} runs of the reference rows: more than the {MASK_BITS - 1} one scan "
+            "can pair against; tabulate fewer seeds"
+        )
     others = [r for r in run_ids if r not in lead]
     step = MASK_BITS - len(lead)
     counts: list[pd.DataFrame] = []
-    pairs: dict[str, list[pd.DataFrame]] = {ref: [] for ref in lead}
+    pairs: dict[str, list[pd.DataFrame]] = {ref: [] for ref in partners}
     for start in range(0, max(len(others), 1), step):
         chunk = lead + others[start : start + step]
         groups = store.query_df(_MASKS_SQL, selected_runs=chunk)
@@ -346,7 +248,7 @@ def _fetch_counts(
             continue
         present = _bits(groups["present"], len(chunk))
         valid, won = _bits(groups["valid"], len(chunk)), _bits(groups["won"], len(chunk))
-        first = 0 if start == 0 else len(lead)  # count the references once
+        first = 0 if start == 0 else len(lead)  # count the lead runs once
         counts.append(
             _long(
                 groups,
@@ -357,10 +259,11 @@ def _fetch_counts(
                 n_success=won[:, first:],
             )
         )
-        for j, ref in enumerate(lead):
-            runs = [i for i in range(first, len(chunk)) if i != j]
+        for ref, partner_of in partners.items():
+            runs = [i for i in range(first, len(chunk)) if chunk[i] in partner_of]
             if runs:
-                pairs[ref].append(_pair_long(groups, chunk, j, runs, valid, won))
+                columns = [chunk.index(partner_of[chunk[i]]) for i in runs]
+                pairs[ref].append(_pair_long(groups, chunk, runs, columns, valid, won))
     empty_counts = pd.DataFrame(columns=["run_id", *KEYS, *COUNT_COLUMNS])
     empty_pairs = pd.DataFrame(columns=["run_id", *KEYS[:3], *PAIR_COLUMNS[:3], _ONLY_REFERENCE])
     return (
@@ -369,120 +272,320 @@ def _fetch_counts(
     )
 
 
-def _run_named(runs: pd.DataFrame, name: str) -> str | None:
-    """The run id of the run called `name`, or None (select_runs keeps one run per name)."""
-    found = runs.loc[runs["name"] == name, "run_id"]
-    return str(found.iloc[0]) if len(found) else None
+# -- seeds ---------------------------------------------------------------------------------------
+
+
+def seed_partners(mine: pd.DataFrame, theirs: pd.DataFrame) -> dict[str, str]:
+    """Which run of the reference row (`theirs`) each run of a row (`mine`) is paired with,
+    episode by episode: the run of the same training seed; when the rows share no seed and one of
+    them has a single run, the first runs of both (each run pairs at most once, so no episode is
+    counted twice). Frames hold run_id and seed, seeds ascending."""
+    by_seed = {
+        sel.seed_sort_key(s): r for s, r in zip(theirs["seed"], theirs["run_id"], strict=True)
+    }
+    common = {
+        run: by_seed[sel.seed_sort_key(seed)]
+        for seed, run in zip(mine["seed"], mine["run_id"], strict=True)
+        if sel.seed_sort_key(seed) in by_seed
+    }
+    if common or min(len(mine), len(theirs)) != 1:
+        return common
+    return {str(mine["run_id"].iloc[0]): str(theirs["run_id"].iloc[0])}
+
+
+def _pool_seeds(per_run: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """Pools per-run cells (counts and rate) into one cell per `keys` (a table row's cell).
+
+    Adds n_seeds (runs with a valid episode there), seed_mean and seed_sd (ddof 1) of their
+    rates, the pooled rate with its Wilson interval (pooled_rate, wilson_low, wilson_high), the
+    Student-t interval over the seeds (t_low, t_high, unclipped), and the cell's own rate, ci_low,
+    ci_high and `interval`: the seed mean with the t interval (clipped to [0, 1]) with >= 2
+    seeds, else the pooled rate with the Wilson interval.
+    """
+    summed = per_run.groupby(keys, sort=False)[COUNT_COLUMNS].sum()
+    seeded = per_run[per_run["n_valid"] > 0].groupby(keys, sort=False)["rate"]
+    spread = seeded.agg(n_seeds="count", seed_mean="mean", seed_sd="std")
+    out = _with_rates(summed.join(spread).reset_index())
+    out["n_seeds"] = out["n_seeds"].fillna(0).astype("int64")
+    out = out.rename(
+        columns={"rate": "pooled_rate", "ci_low": "wilson_low", "ci_high": "wilson_high"}
+    )
+    out["t_low"], out["t_high"] = stats.t_interval(out["seed_mean"], out["seed_sd"], out["n_seeds"])
+    multi = out["n_seeds"] >= 2
+    out["rate"] = np.where(multi, out["seed_mean"], out["pooled_rate"])
+    out["ci_low"] = np.where(multi, out["t_low"].clip(0.0, 1.0), out["wilson_low"])
+    out["ci_high"] = np.where(multi, out["t_high"].clip(0.0, 1.0), out["wilson_high"])
+    out["interval"] = np.where(multi, "t", "wilson")
+    return out
+
+
+def _deltas(pairs: pd.DataFrame, only_reference: str = "only_default") -> pd.DataFrame:
+    """Paired differences (pair_delta), Newcombe intervals and McNemar p-values from summed pair
+    counts; `only_reference` names the column of pairs only the reference row won."""
+    df = pairs.copy()
+    for col in [*PAIR_COLUMNS[:3], only_reference]:
+        df[col] = df[col].astype("int64")
+    has = df["n_pairs"] > 0
+    only_ref = df[only_reference]
+    df["pair_delta"] = stats.rate(df["only_run"] - only_ref, df["n_pairs"])
+    df["pair_ci_low"], df["pair_ci_high"] = stats.paired_difference_interval(
+        df["both"], df["only_run"], only_ref, df["n_pairs"]
+    )
+    df["pair_p_value"] = np.where(has, stats.mcnemar_exact(df["only_run"], only_ref), np.nan)
+    df["pair_significant"] = has & (df["pair_p_value"] < stats.ALPHA)
+    return df
+
+
+def _with_welch(deltas: pd.DataFrame, cells: pd.DataFrame, reference: str) -> pd.DataFrame:
+    """Adds the seed-level comparison with the `reference` row (n_seeds, n_seeds_reference,
+    welch_delta, welch_ci_low/high, welch_df, welch_p_value) and the Δ the table shows: `test`
+    is `welch` where both rows have >= 2 seeds in the cell, else `mcnemar` (the checkpoints'
+    paired comparison); delta, delta_ci_low, delta_ci_high, p_value and significant follow it."""
+    spread = ["seed_mean", "seed_sd", "n_seeds"]
+    keys = ["group", "column"]
+    ref = cells.loc[cells["name"] == reference, [*keys, *spread]]
+    df = deltas.merge(cells[["name", *keys, *spread]], on=["name", *keys], how="left")
+    df = df.merge(ref, on=keys, how="left", suffixes=("", "_reference"))
+    df["n_seeds_reference"] = df["n_seeds_reference"].fillna(0).astype("int64")
+    welch = stats.welch_test(
+        df["seed_mean"], df["seed_sd"], df["n_seeds"],
+        df["seed_mean_reference"], df["seed_sd_reference"], df["n_seeds_reference"],
+    )  # fmt: skip
+    df["welch_delta"], df["welch_df"], df["welch_p_value"] = welch.delta, welch.df, welch.p_value
+    df["welch_ci_low"] = np.clip(welch.ci_low, -1.0, 1.0)
+    df["welch_ci_high"] = np.clip(welch.ci_high, -1.0, 1.0)
+    seeded = (df["n_seeds"] >= 2) & (df["n_seeds_reference"] >= 2)
+    df["test"] = np.where(seeded, WELCH, MCNEMAR)
+    for out, welch_col, pair_col in (
+        ("delta", "welch_delta", "pair_delta"),
+        ("delta_ci_low", "welch_ci_low", "pair_ci_low"),
+        ("delta_ci_high", "welch_ci_high", "pair_ci_high"),
+        ("p_value", "welch_p_value", "pair_p_value"),
+    ):
+        df[out] = np.where(seeded, df[welch_col], df[pair_col])
+    df["significant"] = df["p_value"].notna() & (df["p_value"] < stats.ALPHA)
+    return df.drop(columns=["seed_mean", "seed_sd", "seed_mean_reference", "seed_sd_reference"])
 
 
 def _comparison(
     pairs: pd.DataFrame,
-    names: pd.DataFrame,
-    runs: list[str],
+    runs: pd.DataFrame,
+    cells: pd.DataFrame,
+    reference: str,
     table_columns: dict[str, list[str]],
     only_reference: str,
 ) -> pd.DataFrame:
-    """Δ, Newcombe interval and McNemar p of `runs` against one reference run, per table cell;
-    the reference-only discordant count is named `only_reference` (e.g. `only_default`)."""
+    """Δ of every other row against the `reference` row, per table cell: the episode-level pairs
+    summed over the matched seed pairs, then the seed-level test (see _with_welch)."""
+    others = [n for n in dict.fromkeys(runs["name"]) if n != reference]
     columns = [*PAIR_COLUMNS[:3], only_reference]
     pairs = pairs.rename(columns={_ONLY_REFERENCE: only_reference})
-    pairs = _complete(_group_frames(pairs, columns), runs, table_columns, columns)
-    return names.merge(_deltas(pairs, only_reference), on="run_id", how="right")
+    pairs = pairs.assign(name=pairs["run_id"].map(runs.set_index("run_id")["name"]))
+    grouped = _group_frames(pairs, columns, key="name") if len(pairs) else pairs
+    full = _complete(grouped.reindex(columns=["name", "group", "column", *columns]), others,
+                     table_columns, columns, key="name")  # fmt: skip
+    axes = runs.drop_duplicates("name")[["name", "axis"]]
+    deltas = axes.merge(_deltas(full, only_reference), on="name", how="right")
+    return _with_welch(deltas, cells, reference)
+
+
+def _partners(runs: pd.DataFrame, reference: str) -> dict[str, str]:
+    """seed_partners of every other row's runs against the reference row's runs."""
+    theirs = runs[runs["name"] == reference]
+    out: dict[str, str] = {}
+    for _, mine in runs[runs["name"] != reference].groupby("name", sort=False):
+        out.update(seed_partners(mine, theirs))
+    return out
+
+
+def _pair_seeds(runs: pd.DataFrame, partners: dict[str, str]) -> dict[str, str]:
+    """Per row, the seed pairs its episode-level comparison matched (`0v0, 1v1`), for the
+    reader; `none` where no run was paired."""
+    seed_of = dict(zip(runs["run_id"], runs["seed"], strict=True))
+    text: dict[str, list[str]] = {}
+    for run_id, name in zip(runs["run_id"], runs["name"], strict=True):
+        if run_id in partners:
+            pair = f"{_seed_label(seed_of[run_id])}v{_seed_label(seed_of[partners[run_id]])}"
+            text.setdefault(name, []).append(pair)
+    return {name: ", ".join(v) for name, v in text.items()}
+
+
+def _seed_label(seed: object) -> str:
+    return "-" if sel.no_seed(seed) else str(seed)
+
+
+# -- building ------------------------------------------------------------------------------------
 
 
 def _near_blind(blind_deltas: pd.DataFrame) -> list[str]:
-    """Runs with matched in-domain pairs with the blind control whose in-domain average is not
+    """Rows with a comparison with the blind control whose in-domain average is not
     significantly above it (p >= ALPHA or Δ <= 0), in table order."""
     if blind_deltas.empty:
         return []
     avg = blind_deltas[
         (blind_deltas["group"] == "in_domain")
         & (blind_deltas["column"] == AVERAGE)
-        & (blind_deltas["n_pairs"] > 0)
+        & blind_deltas["delta"].notna()
     ]
     above = avg["significant"] & (avg["delta"] > 0)
     return list(avg.loc[~above, "name"])
 
 
-def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
-    """Aggregates the store into the ablation table of one suite (see the module docstring)."""
-    runs, notes = select_runs(store, suite_hash)
-    run_ids = list(runs["run_id"])
-    default_run_id, blind_run_id = _run_named(runs, DEFAULT_ROW), _run_named(runs, BLIND_ROW)
-    counts, pairs = _fetch_counts(store, run_ids, [default_run_id, blind_run_id])
-    if counts.empty:
-        raise UserError(
-            f"{store.path}: the {len(run_ids)} run(s) of suite {runs['suite_hash'].iloc[0]} have "
-            "no recorded episodes yet; evaluate them first"
-        )
+def _table_columns(counts: pd.DataFrame) -> tuple[list[str], list[str], dict[str, list[str]]]:
+    """Tasks, categories and every group's display columns found in the counts."""
     tasks = sorted(set(counts.loc[counts["category"] == IN_DOMAIN, "task"]))
     categories = _ordered_categories(set(counts.loc[counts["category"] != IN_DOMAIN, "category"]))
-    table_columns = {
-        "in_domain": [*tasks, AVERAGE],
-        "perturbed": [*categories, TOTAL],
-        "clean": [*categories, TOTAL],
-    }
-    names = runs[["run_id", "name", "axis"]]
+    return (
+        tasks,
+        categories,
+        {
+            "in_domain": [*tasks, AVERAGE],
+            "perturbed": [*categories, TOTAL],
+            "clean": [*categories, TOTAL],
+        },
+    )
 
-    cells = _complete(_group_frames(counts, COUNT_COLUMNS), run_ids, table_columns, COUNT_COLUMNS)
-    cells = names.merge(_with_rates(cells), on="run_id", how="right")
+
+def _reference_deltas(
+    found: sel.Selection,
+    counts_pairs: dict[str, pd.DataFrame],
+    cells: pd.DataFrame,
+    reference: str | None,
+    table_columns: dict[str, list[str]],
+    only_reference: str,
+) -> pd.DataFrame:
+    """The comparison frame of every row with one reference row (empty without it)."""
+    if reference is None:
+        pair_cols = PAIR_COLUMNS if only_reference == "only_default" else BLIND_PAIR_COLUMNS
+        return pd.DataFrame(columns=["name", "group", "column", *pair_cols, "delta", "test"])
+    deltas = _comparison(
+        counts_pairs[reference], found.runs, cells, reference, table_columns, only_reference
+    )
+    paired = _pair_seeds(found.runs, _partners(found.runs, reference))
+    deltas["pair_seeds"] = deltas["name"].map(paired).fillna("none")
+    return deltas
+
+
+def _missing_reference_note(name: str, rows: int) -> str:
+    if name == DEFAULT_ROW:
+        return (
+            f"no run named {DEFAULT_ROW!r} among the {rows} row(s) of this suite: "
+            "the Δ vs default columns and their tests are left empty"
+        )
+    return (
+        f"no run named {BLIND_ROW!r} (the image-free control) among the {rows} row(s) of this "
+        "suite: the vs blind columns are left out"
+    )
+
+
+def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
+    """Aggregates the store into the ablation table of one suite (see the module docstring)."""
+    found = sel.select_runs(store, suite_hash)
+    runs = found.runs
+    names = list(found.rows["name"])
+    references = [r for r in (DEFAULT_ROW, BLIND_ROW) if r in names]
+    partners = {ref: _partners(runs, ref) for ref in references}
+    counts, pairs = _fetch_counts(store, list(runs["run_id"]), partners)
+    if counts.empty:
+        raise UserError(
+            f"{store.path}: the {len(runs)} run(s) of suite {found.suite_hash} have "
+            "no recorded episodes yet; evaluate them first"
+        )
+    tasks, categories, table_columns = _table_columns(counts)
+    run_names = runs[["run_id", "name", "axis", "seed"]]
+
+    per_run = _complete(_group_frames(counts, COUNT_COLUMNS), list(runs["run_id"]), table_columns,
+                        COUNT_COLUMNS)  # fmt: skip
+    seed_cells = run_names.merge(_with_rates(per_run), on="run_id", how="right")
+    cells = _pool_seeds(seed_cells, ["name", "axis", "group", "column"])
 
     perturbed = counts[(counts["category"] != IN_DOMAIN) & (counts["arm"] == "perturbed")]
-    levels = perturbed.groupby(["run_id", "category", "level"], as_index=False)[COUNT_COLUMNS].sum()
-    levels = names.merge(_with_rates(levels), on="run_id")
+    run_levels = perturbed.groupby(["run_id", "category", "level"], as_index=False)[COUNT_COLUMNS]
+    seed_levels = run_names.merge(_with_rates(run_levels.sum()), on="run_id")
+    levels = _pool_seeds(seed_levels, ["name", "axis", "category", "level"])
 
-    if default_run_id is None:
-        notes.append(
-            f"no run named {DEFAULT_ROW!r} among the {len(run_ids)} run(s) of this suite: "
-            "the Δ vs default columns and their McNemar tests are left empty"
-        )
-        deltas = pd.DataFrame(columns=["run_id", "name", "group", "column", *PAIR_COLUMNS])
-    else:
-        others = [r for r in run_ids if r != default_run_id]
-        deltas = _comparison(pairs[default_run_id], names, others, table_columns, "only_default")
-    if blind_run_id is None:
-        notes.append(
-            f"no run named {BLIND_ROW!r} (the image-free control) among the {len(run_ids)} "
-            "run(s) of this suite: the vs blind columns are left out"
-        )
-        blind_deltas = pd.DataFrame(
-            columns=["run_id", "name", "group", "column", *BLIND_PAIR_COLUMNS]
-        )
-    else:
-        sighted = [r for r in run_ids if r != blind_run_id]
-        blind_deltas = _comparison(pairs[blind_run_id], names, sighted, table_columns, "only_blind")
+    default = DEFAULT_ROW if DEFAULT_ROW in names else None
+    blind = BLIND_ROW if BLIND_ROW in names else None
+    notes = found.notes + [_missing_reference_note(r, len(names)) for r in (DEFAULT_ROW, BLIND_ROW)
+                           if r not in names]  # fmt: skip
+    deltas = _reference_deltas(found, pairs, cells, default, table_columns, "only_default")
+    blind_deltas = _reference_deltas(found, pairs, cells, blind, table_columns, "only_blind")
     near_blind = _near_blind(blind_deltas)
-    section_notes = {
-        "perturbed": ([_near_blind_note(near_blind)] if blind_run_id is not None else [])
-        + [
-            _power_note(deltas, cells, "in_domain", AVERAGE),
-            _power_note(deltas, cells, "perturbed", TOTAL),
-        ],
-        "clean": [_power_note(deltas, cells, "clean", TOTAL)],
-    }
+    section_notes = _section_notes(deltas, cells, seed_cells, blind is not None, near_blind)
     return AblationTable(
+        rows=found.rows,
         runs=runs,
         cells=cells,
         deltas=deltas,
         levels=levels,
         tasks=tasks,
         categories=categories,
-        suite_hash=str(runs["suite_hash"].iloc[0]),
-        default_run_id=default_run_id,
-        notes=notes + [n for section in section_notes.values() for n in section],
+        suite_hash=found.suite_hash,
+        default_name=default,
+        notes=[_seed_note(found.rows), *notes]
+        + [n for section in section_notes.values() for n in section],
         blind_deltas=blind_deltas,
-        blind_run_id=blind_run_id,
+        blind_name=blind,
         near_blind=near_blind,
         section_notes=section_notes,
+        seed_cells=seed_cells,
+        seed_levels=seed_levels,
+        superseded=found.superseded,
+        suite_name=found.suite_name,
     )
 
 
+def _section_notes(
+    deltas: pd.DataFrame,
+    cells: pd.DataFrame,
+    seed_cells: pd.DataFrame,
+    has_blind: bool,
+    near_blind: list[str],
+) -> dict[str, list[str]]:
+    """The notes printed under the main section (≈ blind, power) and the clean section."""
+    power = [
+        _power_note(deltas, cells, seed_cells, group, column)
+        for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL), ("clean", TOTAL))
+    ]
+    return {
+        "perturbed": ([_near_blind_note(near_blind)] if has_blind else []) + power[:2],
+        "clean": power[2:],
+    }
+
+
+def _seed_note(rows: pd.DataFrame) -> str:
+    """The note on top: how many training seeds each row has, and what that means for the
+    intervals and tests."""
+    single = rows[rows["n_runs"] < 2]
+    if len(single) == len(rows):
+        return (
+            "one training seed per row: seed variance is not estimated. Cells carry the Wilson "
+            "interval over episodes, and every Δ and vs blind test is a comparison of "
+            "checkpoints (paired exact McNemar over matched episodes), not of configurations; "
+            "train several seeds (`seeds:` in the grid) to compare configurations"
+        )
+    counts = "; ".join(f"{n} {k} ({'no seed' if s == '-' else s})" for n, k, s in zip(
+        rows["name"], rows["n_runs"], rows["seeds"], strict=True))  # fmt: skip
+    text = (
+        f"training seeds per row: {counts}. A row with ≥ 2 seeds shows the mean of its per-seed "
+        "rates with a Student-t interval (s=k), and its Δ is Welch's t-test over per-seed rates "
+        "(s=kvk)"
+    )
+    if len(single):
+        text += (
+            f"; seed variance is not estimated for {', '.join(single['name'])} (one run each): "
+            "their cells carry the Wilson interval over episodes and their Δ (marked ckpt) compare "
+            "checkpoints (paired exact McNemar)"
+        )
+    return text
+
+
 def _near_blind_note(near_blind: list[str]) -> str:
-    """The note under the table that lists the runs marked ≈ blind."""
+    """The note under the table that lists the rows marked ≈ blind."""
     if not near_blind:
         return (
-            f"every run with matched in-domain episodes is significantly above the {BLIND_ROW!r} "
-            "control in-domain (exact McNemar p < 0.05, Δ > 0)"
+            f"every row compared with the {BLIND_ROW!r} control is significantly above it "
+            "in-domain (p < 0.05, Δ > 0)"
         )
     return (
         f"marked{NEAR_BLIND_MARK}: in-domain success not significantly above the {BLIND_ROW!r} "
@@ -491,12 +594,101 @@ def _near_blind_note(near_blind: list[str]) -> str:
     )
 
 
+# -- power ---------------------------------------------------------------------------------------
+
+
+def _pp(d: float) -> str:
+    """A detectable difference in percentage points (`±12.3 pp`), `none` when none reaches the
+    power, `undefined` without pairs."""
+    if np.isnan(d):
+        return "undefined"
+    return f"±{100 * d:.1f} pp" if np.isfinite(d) else "none"
+
+
+def _at(values: tuple[float, float], n: tuple[float, float], unit: str, per: str = "run") -> str:
+    """`±x pp at n = N <unit> per <per>`, with the smallest n when it differs from the median."""
+    (d_median, d_smallest), (median, smallest) = values, n
+    if smallest == median:
+        return f"{_pp(d_median)} at n = {median:g} {unit} per {per}"
+    return (
+        f"{_pp(d_median)} at the median n = {median:g} {unit} per {per} "
+        f"({_pp(d_smallest)} at the smallest, n = {smallest:g})"
+    )
+
+
+def _power_note(
+    deltas: pd.DataFrame, cells: pd.DataFrame, seed_cells: pd.DataFrame, group: str, column: str
+) -> str:
+    """One sentence: the smallest difference vs the default this column detects (alpha ALPHA
+    two-sided, power POWER) and what it rests on: the between-seed SD when rows have >= 2 seeds
+    there, else the paired discordance between checkpoints."""
+    label = _label(group, column)
+    c = cells[(cells["group"] == group) & (cells["column"] == column)]
+    seeded = c[c["n_seeds"] >= 2]
+    if len(seeded):
+        return _seed_power_note(seeded, seed_cells, group, column, label)
+    return _checkpoint_power_note(deltas, cells, group, column, label)
+
+
+def _seed_power_note(
+    seeded: pd.DataFrame, seed_cells: pd.DataFrame, group: str, column: str, label: str
+) -> str:
+    """The power of the seed-level test: a two-sample t-test on per-seed rates at the pooled
+    between-seed SD of the rows with >= 2 seeds, for their median (and smallest) seed count."""
+    dof = float((seeded["n_seeds"] - 1).sum())
+    pooled_sd = float(np.sqrt(((seeded["n_seeds"] - 1) * seeded["seed_sd"] ** 2).sum() / dof))
+    k = (float(np.median(seeded["n_seeds"])), float(seeded["n_seeds"].min()))
+    runs = seed_cells[(seed_cells["group"] == group) & (seed_cells["column"] == column)
+                      & (seed_cells["n_valid"] > 0)]  # fmt: skip
+    episodes = float(np.median(runs["n_valid"]))
+    basis = (
+        f"the pooled between-seed SD {100 * pooled_sd:.1f} pp ({len(seeded)} row(s) with ≥ 2 "
+        f"seeds, {dof:g} degrees of freedom) at a median {episodes:g} valid episodes per seed"
+    )
+    if pooled_sd == 0:
+        return (
+            f"power, {label}: undefined: every row's seeds agree exactly (pooled between-seed SD "
+            "0), so the seed-level test has no variance to measure against"
+        )
+    d = stats.detectable_two_sample_difference(pooled_sd, np.array(k), stats.ALPHA, POWER)
+    return (
+        f"power, {label}: the smallest configuration-level difference vs the default detectable "
+        f"with {100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, two-sample t-test on "
+        f"per-seed rates, noncentral t) is {_at((d[0], d[1]), k, 'seeds', 'row')}, from {basis}"
+    )
+
+
+def _checkpoint_power_note(
+    deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str, label: str
+) -> str:
+    """The power of the paired comparison of checkpoints (one seed per row): Connor's McNemar
+    approximation at the observed (or worst-case) discordance."""
+    inputs = _power_inputs(deltas, cells, group, column)
+    if inputs is None:
+        return f"power, {label}: no valid episodes, nothing to detect"
+    median, smallest = float(np.median(inputs.n)), float(inputs.n.min())
+    d_median, d_smallest = stats.detectable_paired_difference(
+        [median, smallest], inputs.discordance, stats.ALPHA, POWER
+    )
+    at = _at((d_median, d_smallest), (median, smallest), inputs.unit)
+    text = (
+        f"power, {label}: the smallest paired difference between checkpoints vs the default "
+        f"(one seed: seed variance not estimated) detectable with {100 * POWER:.0f} % power "
+        f"(α = {stats.ALPHA} two-sided, McNemar; Connor 1987 normal approximation) is {at}, with "
+        f"{inputs.basis}"
+    )
+    if np.isinf(d_smallest):  # the smallest n is the first to run out of power
+        text += "; none: at that n the difference needed exceeds ψ, the most a difference can be"
+    return text
+
+
 @dataclass(frozen=True)
 class _PowerInputs:
-    """What a power statement rests on: sample sizes per run, the discordance and their source."""
+    """What a checkpoint power statement rests on: sample sizes per run, the discordance and
+    their source."""
 
     n: np.ndarray
-    """Matched pairs (or, without pairs, valid episodes) per run."""
+    """Matched pairs (or, without pairs, valid episodes) per row."""
     discordance: float
     """psi: the share of discordant pairs, observed or assumed."""
     unit: str
@@ -508,11 +700,11 @@ class _PowerInputs:
 def _power_inputs(
     deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str
 ) -> _PowerInputs | None:
-    """The inputs of the power statement of one column; None when no run has a valid episode
-    there.
+    """The inputs of the checkpoint power statement of one column; None when no row has a valid
+    episode there.
 
-    With matched pairs vs the default, n is each run's pair count and psi the pooled share of
-    discordant pairs; without pairs (or without discordance), n is each run's valid episodes and
+    With matched pairs vs the default, n is each row's pair count and psi the pooled share of
+    discordant pairs; without pairs (or without discordance), n is each row's valid episodes and
     psi the worst case WORST_CASE_DISCORDANCE, said in the sentence.
     """
     worst = (
@@ -538,43 +730,6 @@ def _power_inputs(
     return _PowerInputs(n, WORST_CASE_DISCORDANCE, "valid episodes", basis)
 
 
-def _pp(d: float) -> str:
-    """A detectable difference in percentage points (`±12.3 pp`), `none` when none reaches the
-    power, `undefined` without pairs."""
-    if np.isnan(d):
-        return "undefined"
-    return f"±{100 * d:.1f} pp" if np.isfinite(d) else "none"
-
-
-def _power_note(deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str) -> str:
-    """One sentence: the smallest paired difference vs the default that this column's sample
-    sizes detect (alpha ALPHA two-sided, power POWER), at the median and the smallest n, and what
-    it assumed; a reader can then tell "no difference" from "too few episodes to tell"."""
-    label = _label(group, column)
-    inputs = _power_inputs(deltas, cells, group, column)
-    if inputs is None:
-        return f"power, {label}: no valid episodes, nothing to detect"
-    median, smallest = float(np.median(inputs.n)), float(inputs.n.min())
-    d_median, d_smallest = stats.detectable_paired_difference(
-        [median, smallest], inputs.discordance, stats.ALPHA, POWER
-    )
-    if smallest == median:
-        at = f"{_pp(d_median)} at n = {median:g} {inputs.unit} per run"
-    else:
-        at = (
-            f"{_pp(d_median)} at the median n = {median:g} {inputs.unit} per run "
-            f"({_pp(d_smallest)} at the smallest, n = {smallest:g})"
-        )
-    text = (
-        f"power, {label}: the smallest paired difference vs the default detectable with "
-        f"{100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, McNemar; Connor 1987 normal "
-        f"approximation) is {at}, with {inputs.basis}"
-    )
-    if np.isinf(d_smallest):  # the smallest n is the first to run out of power
-        text += "; none: at that n the difference needed exceeds ψ, the most a difference can be"
-    return text
-
-
 # -- formatting ----------------------------------------------------------------------------------
 
 
@@ -583,21 +738,42 @@ def _pct(x: float, signed: bool = False) -> str:
 
 
 def format_cell(row: pd.Series) -> str:
-    """`62.5 [40.1, 80.2] n=16`, with ` err=2` when episodes errored; `—` when empty."""
+    """`62.5 [40.1, 80.2] n=16` (one seed: Wilson), `62.5 [40.1, 80.2] s=3 n=48` (mean of 3
+    seeds, t interval, 48 valid episodes over them), with ` err=2` when episodes errored; `—`
+    when empty."""
     if row["n_valid"] == 0:
         return f"— err={row['n_errors']}" if row["n_errors"] else "—"
-    text = f"{_pct(row['rate'])} [{_pct(row['ci_low'])}, {_pct(row['ci_high'])}] n={row['n_valid']}"
+    seeds = f" s={row['n_seeds']}" if row["n_seeds"] >= 2 else ""
+    text = f"{_pct(row['rate'])} [{_pct(row['ci_low'])}, {_pct(row['ci_high'])}]{seeds}"
+    text += f" n={row['n_valid']}"
     return text + (f" err={row['n_errors']}" if row["n_errors"] else "")
 
 
-def format_delta(row: pd.Series) -> str:
-    """`+12.5* [+3.0, +21.9] p=0.012`; `—` without matched pairs."""
-    if not row["n_pairs"]:
+def format_delta(row: pd.Series, mark_checkpoints: bool = False) -> str:
+    """`+12.5* [+3.0, +21.9] p=0.012 s=3v3` (Welch over 3 and 3 seeds) or `+12.5* [+3.0, +21.9]
+    p=0.012` (paired McNemar between checkpoints; ` ckpt` after it with `mark_checkpoints`, in a
+    table that also has seed-level tests); `—` without a comparison."""
+    if pd.isna(row["delta"]):
         return "—"
     mark = "*" if row["significant"] else ""
-    return (
+    p = "p=n/a" if pd.isna(row["p_value"]) else f"p={row['p_value']:.3g}"
+    text = (
         f"{_pct(row['delta'], True)}{mark} [{_pct(row['delta_ci_low'], True)}, "
-        f"{_pct(row['delta_ci_high'], True)}] p={row['p_value']:.3g}"
+        f"{_pct(row['delta_ci_high'], True)}] {p}"
+    )
+    if row.get("test") == WELCH:
+        return text + f" s={row['n_seeds']}v{row['n_seeds_reference']}"
+    return text + (" ckpt" if mark_checkpoints else "")
+
+
+def format_pairs(row: pd.Series) -> str:
+    """The episode-level paired comparison: `+12.5 [+3.0, +21.9] p=0.012 n=150 (0v0, 1v1)`."""
+    if not row["n_pairs"]:
+        return "—"
+    return (
+        f"{_pct(row['pair_delta'], True)} [{_pct(row['pair_ci_low'], True)}, "
+        f"{_pct(row['pair_ci_high'], True)}] p={row['pair_p_value']:.3g} n={row['n_pairs']} "
+        f"({row['pair_seeds']})"
     )
 
 
@@ -609,38 +785,45 @@ def _label(group: str, column: str) -> str:
 
 
 def run_label(table: AblationTable, name: str) -> str:
-    """The run's name as the tables print it: with ` (≈ blind)` when it is not significantly
+    """The row's name as the tables print it: with ` (≈ blind)` when it is not significantly
     above the blind control in-domain."""
     return name + NEAR_BLIND_MARK if name in table.near_blind else name
 
 
-def _delta_texts(deltas: pd.DataFrame, group: str, column: str, run_ids: pd.Series) -> list[str]:
-    """format_delta of one table column per run (`—` for a run without a comparison)."""
+def _delta_texts(
+    table: AblationTable, deltas: pd.DataFrame, group: str, column: str, pairs: bool = False
+) -> list[str]:
+    """format_delta (or, with `pairs`, format_pairs) of one table column per row (`—` for a row
+    without a comparison)."""
+    names = table.rows["name"]
     if deltas.empty:
-        return ["—"] * len(run_ids)
+        return ["—"] * len(names)
     rows = deltas[(deltas["group"] == group) & (deltas["column"] == column)]
-    text = {row["run_id"]: format_delta(row) for _, row in rows.iterrows()}
-    return [text.get(r, "—") for r in run_ids]
+    mark = table.has_seeds
+    text = {
+        row["name"]: format_pairs(row) if pairs else format_delta(row, mark)
+        for _, row in rows.iterrows()
+    }
+    return [text.get(n, "—") for n in names]
 
 
 def display_frame(table: AblationTable, group: str, with_deltas: bool = True) -> pd.DataFrame:
-    """Formatted wide frame of one group: axis, run, one text column per display column, and the
-    Δ column (then the vs blind column, when there is a blind run) after `average` / `total` for
+    """Formatted wide frame of one group: axis, row, one text column per display column, and the
+    Δ column (then the vs blind column, when there is a blind row) after `average` / `total` for
     the in-domain and perturbed groups."""
     cells = table.cells[table.cells["group"] == group].copy()
     cells["text"] = cells.apply(format_cell, axis=1)
-    wide = cells.pivot(index="run_id", columns="column", values="text")
-    out = table.runs[["run_id", "axis", "name"]].rename(columns={"axis": "Axis", "name": "Run"})
-    out["Run"] = [run_label(table, name) for name in out["Run"]]
+    wide = cells.pivot(index="name", columns="column", values="text")
+    out = table.rows[["name", "axis"]].rename(columns={"axis": "Axis"})
+    out["Run"] = [run_label(table, name) for name in out["name"]]
     for column in table.columns(group):
-        out[_label(group, column)] = out["run_id"].map(wide[column])
+        out[_label(group, column)] = out["name"].map(wide[column])
         if column in (AVERAGE, TOTAL) and group != "clean" and with_deltas:
-            label = f"Δ {_label(group, column)}"
-            out[label] = _delta_texts(table.deltas, group, column, out["run_id"])
-            if table.blind_run_id is not None:
-                texts = _delta_texts(table.blind_deltas, group, column, out["run_id"])
+            out[f"Δ {_label(group, column)}"] = _delta_texts(table, table.deltas, group, column)
+            if table.blind_name is not None:
+                texts = _delta_texts(table, table.blind_deltas, group, column)
                 out[BLIND_COLUMNS[group]] = texts
-    return out.drop(columns="run_id")
+    return out.drop(columns="name")
 
 
 def main_frame(table: AblationTable) -> pd.DataFrame:
@@ -650,20 +833,37 @@ def main_frame(table: AblationTable) -> pd.DataFrame:
     return pd.concat([in_domain, perturbed], axis=1)
 
 
+def pairs_frame(table: AblationTable) -> pd.DataFrame:
+    """The episode-level paired comparisons within training seeds (Δ over matched episodes of
+    runs of the same seed, summed over the seed pairs): In-domain avg and Total vs the default
+    and vs blind, one line per row."""
+    out = table.rows[["axis"]].rename(columns={"axis": "Axis"})
+    out["Run"] = [run_label(table, name) for name in table.rows["name"]]
+    for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL)):
+        label = _label(group, column)
+        out[f"Δ {label}, pairs"] = _delta_texts(table, table.deltas, group, column, pairs=True)
+        if table.blind_name is not None:
+            texts = _delta_texts(table, table.blind_deltas, group, column, pairs=True)
+            out[f"{BLIND_COLUMNS[group]}, pairs"] = texts
+    return out
+
+
 def reference_frame(table: AblationTable) -> pd.DataFrame:
-    """Our rates beside the published ones (percent, no intervals), one row per run."""
+    """Our rates beside the published ones (percent, no intervals), one line per row."""
     reference = load_reference()
-    rates = table.cells.set_index(["run_id", "group", "column"])["rate"]
+    rates = table.cells.set_index(["name", "group", "column"])["rate"]
     rows = []
-    for run_id, name in zip(table.runs["run_id"], table.runs["name"], strict=True):
+    for name in table.rows["name"]:
         published = published_for(name, reference)
-        label = run_label(table, name)
-        row = {"Run": label, "Published row": published.source if published else "—"}
+        row = {
+            "Run": run_label(table, name),
+            "Published row": published.source if published else "—",
+        }
         columns = [("In-domain avg", "in_domain", AVERAGE)]
         columns += [(cat, "perturbed", cat) for cat in table.categories]
         columns += [("Total", "perturbed", TOTAL)]
         for label, group, column in columns:
-            ours = rates[(run_id, group, column)]
+            ours = rates[(name, group, column)]
             theirs = _published_value(published, group, column)
             row[f"{label} ours"] = "—" if pd.isna(ours) else _pct(ours)
             row[f"{label} published"] = "—" if theirs is None else f"{theirs:.1f}"
@@ -682,14 +882,22 @@ def _published_value(published: PublishedRow | None, group: str, column: str) ->
     return None
 
 
+DELTA_COLUMNS = [
+    "test", "delta", "delta_ci_low", "delta_ci_high", "p_value", "significant",
+    "n_seeds_reference", "welch_delta", "welch_ci_low", "welch_ci_high", "welch_df",
+    "welch_p_value", *PAIR_COLUMNS, "pair_delta", "pair_ci_low", "pair_ci_high", "pair_p_value",
+    "pair_significant", "pair_seeds",
+]  # fmt: skip
+"""The comparison columns of the CSV (prefixed `blind_` for the comparison with blind)."""
+
+
 def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
-    """One row per run, group and column with every number (the CSV file)."""
-    delta_cols = ["delta", "delta_ci_low", "delta_ci_high", *PAIR_COLUMNS, "p_value", "significant"]
-    keys = ["run_id", "group", "column"]
-    tidy = table.cells.merge(
-        table.deltas.reindex(columns=[*keys, *delta_cols]), on=keys, how="left"
-    )
-    blind_cols = [c if c != "only_default" else "only_blind" for c in delta_cols]
+    """One line per row, group and column with every number (ablation_table.csv)."""
+    keys = ["name", "group", "column"]
+    seeds = table.rows[["name", "n_runs", "seeds", "run_ids"]]
+    tidy = table.cells.merge(seeds, on="name", how="left")
+    tidy = tidy.merge(table.deltas.reindex(columns=[*keys, *DELTA_COLUMNS]), on=keys, how="left")
+    blind_cols = [c if c != "only_default" else "only_blind" for c in DELTA_COLUMNS]
     blind = table.blind_deltas.reindex(columns=[*keys, *blind_cols])
     tidy = tidy.merge(
         blind.rename(columns={c: f"blind_{c}" for c in blind_cols}), on=keys, how="left"
@@ -705,3 +913,10 @@ def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
             sources.append(row.source if row is not None and value is not None else "")
         tidy["published_rate"], tidy["published_source"] = values, sources
     return tidy
+
+
+def seeds_frame(table: AblationTable) -> pd.DataFrame:
+    """One line per run (training seed), group and column: the per-seed counts, rate and Wilson
+    interval with the run's id and commit (ablation_seeds.csv)."""
+    runs = table.runs[["run_id", "code_version", "status"]]
+    return table.seed_cells.merge(runs, on="run_id", how="left")

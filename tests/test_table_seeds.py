@@ -1,0 +1,249 @@
+"""The ablation table with the training seed as the unit: rows of several seeds pool into one
+cell (mean of per-seed rates, Student-t interval), Δ is Welch's test over per-seed rates, rows
+with one run fall back to checkpoint comparisons and say so, reruns of a (row, seed) are listed,
+the power note rests on the between-seed SD, and the figures show every seed. Expected values
+come from the outcome strings and scipy, never from the code under test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.stats import binomtest, sem, ttest_ind
+from scipy.stats import t as t_dist
+from synthetic_store import fill_seeds, in_domain, rate_string
+
+import bench.report.plots as plots
+from bench.core import stats
+from bench.report.output import write_table
+from bench.report.table import build_table
+from bench.store import Store
+
+N = 20  # in-domain episodes per seed
+# Per seed, successes of N in-domain episodes of task A.
+DEFAULT = {0: 12, 1: 14, 2: 16}
+BLIND = {0: 2, 1: 3, 2: 1}
+# Episode-level pairs say teacher_none is worse than the default (McNemar p < 0.05 pooled over
+# the seed pairs); its seeds disagree too much for the seed-level test to say so.
+TEACHER = {0: 4, 1: 15, 2: 6}
+
+
+def seeded_rows() -> dict:
+    return {
+        "default": ("default", in_domain({s: (k, N) for s, k in DEFAULT.items()})),
+        "teacher_none": ("teacher", in_domain({s: (k, N) for s, k in TEACHER.items()})),
+        "blind": ("reference", in_domain({s: (k, N) for s, k in BLIND.items()})),
+        "oracle": ("reference", in_domain({None: (N, N)})),
+    }
+
+
+def rates(successes: dict[int, int]) -> np.ndarray:
+    return np.array([k / N for k in successes.values()])
+
+
+@pytest.fixture
+def seeded(tmp_path):
+    store = Store(tmp_path / "results")
+    fill_seeds(store, seeded_rows())
+    return store
+
+
+def cell(table, name, group="in_domain", column="average"):
+    return table.cells.set_index(["name", "group", "column"]).loc[(name, group, column)]
+
+
+def delta(frame, name, group="in_domain", column="average"):
+    return frame.set_index(["name", "group", "column"]).loc[(name, group, column)]
+
+
+def test_three_seeds_make_one_row_with_the_mean_and_a_t_interval(seeded, tmp_path):
+    table = build_table(seeded)
+    assert list(table.rows["name"]) == ["default", "teacher_none", "blind", "oracle"]
+    assert list(table.rows["n_runs"]) == [3, 3, 3, 1]
+    assert len(table.runs) == 10 and set(table.runs["seed"].dropna()) == {0, 1, 2}
+    r = rates(DEFAULT)
+    c = cell(table, "default")
+    assert c["n_seeds"] == 3 and c["n_valid"] == 3 * N and c["interval"] == "t"
+    assert c["rate"] == pytest.approx(r.mean())
+    expected = t_dist.interval(0.95, 2, loc=r.mean(), scale=sem(r))
+    assert 0 < expected[0] and expected[1] < 1  # inside [0, 1]: nothing clipped
+    assert (c["ci_low"], c["ci_high"]) == pytest.approx(expected)
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    low, high = (100 * v for v in expected)
+    assert f"| default | default | {100 * r.mean():.1f} [{low:.1f}, {high:.1f}] s=3 n=60 |" in md
+    oracle = cell(table, "oracle")  # one run: the pooled rate with its Wilson interval
+    wilson = binomtest(N, N).proportion_ci(method="wilson")
+    assert oracle["interval"] == "wilson" and oracle["n_seeds"] == 1
+    assert (oracle["ci_low"], oracle["ci_high"]) == pytest.approx((wilson.low, wilson.high))
+
+
+def test_disagreeing_seeds_give_a_wider_interval_than_pooled_episodes(tmp_path):
+    store = Store(tmp_path / "results")
+    fill_seeds(store, {"default": ("default", in_domain({0: (4, N), 1: (16, N)}))})
+    c = cell(build_table(store), "default")
+    r = np.array([0.2, 0.8])
+    assert c["rate"] == pytest.approx(0.5) and c["pooled_rate"] == pytest.approx(0.5)
+    assert (c["t_low"], c["t_high"]) == pytest.approx(
+        t_dist.interval(0.95, 1, loc=r.mean(), scale=sem(r))
+    )
+    wilson = binomtest(20, 40).proportion_ci(method="wilson")
+    assert (c["wilson_low"], c["wilson_high"]) == pytest.approx((wilson.low, wilson.high))
+    assert c["ci_high"] - c["ci_low"] > wilson.high - wilson.low
+    assert 0 <= c["ci_low"] and c["ci_high"] <= 1  # clipped to what a rate can be
+
+
+def test_delta_is_welch_over_seeds_and_the_stars_follow_it(seeded, tmp_path):
+    table = build_table(seeded)
+    d = delta(table.deltas, "teacher_none")
+    a, b = rates(TEACHER), rates(DEFAULT)
+    ref = ttest_ind(a, b, equal_var=False)
+    ci = ref.confidence_interval()
+    assert d["test"] == "welch" and (d["n_seeds"], d["n_seeds_reference"]) == (3, 3)
+    assert d["delta"] == pytest.approx(a.mean() - b.mean())
+    assert d["p_value"] == pytest.approx(ref.pvalue) and d["welch_df"] == pytest.approx(ref.df)
+    assert (d["delta_ci_low"], d["delta_ci_high"]) == pytest.approx((ci.low, ci.high))
+    assert ref.pvalue >= 0.05 and not d["significant"]
+    # Episode by episode within seeds the same difference looks significant: that is the
+    # variance the seed-level test does not ignore. The pairs are kept beside it.
+    only_default = sum(max(DEFAULT[s] - TEACHER[s], 0) for s in DEFAULT)
+    only_run = sum(max(TEACHER[s] - DEFAULT[s], 0) for s in DEFAULT)
+    assert (d["n_pairs"], d["only_run"], d["only_default"]) == (3 * N, only_run, only_default)
+    p_pairs = binomtest(only_run, only_run + only_default).pvalue
+    assert d["pair_p_value"] == pytest.approx(p_pairs) and p_pairs < 0.05
+    assert d["pair_seeds"] == "0v0, 1v1, 2v2"
+    blind = delta(table.blind_deltas, "default")
+    ref_blind = ttest_ind(rates(DEFAULT), rates(BLIND), equal_var=False)
+    assert blind["p_value"] == pytest.approx(ref_blind.pvalue) and blind["significant"]
+    written = write_table(table, tmp_path / "out")
+    md = written.markdown.read_text()
+    main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]
+    row = next(line for line in main.splitlines() if line.startswith("| teacher | teacher_none"))
+    assert f"{100 * (a.mean() - b.mean()):+.1f} [" in row and f"p={ref.pvalue:.3g} s=3v3" in row
+    assert "*" not in row.split("|")[5]  # Δ In-domain avg: no star from the episode pairs
+    pairs = md.split("## Episode-level paired comparisons within training seeds")[1]
+    assert f"p={p_pairs:.3g} n=60 (0v0, 1v1, 2v2)" in pairs
+    csv = pd.read_csv(written.csv).set_index(["name", "group", "column"])
+    line = csv.loc[("teacher_none", "in_domain", "average")]
+    assert line["test"] == "welch" and line["n_seeds"] == 3 and line["seeds"] == "0, 1, 2"
+    assert line["welch_p_value"] == pytest.approx(ref.pvalue)
+    assert line["pair_p_value"] == pytest.approx(p_pairs)
+    seeds = pd.read_csv(written.seeds_csv)
+    per_seed = seeds[(seeds["name"] == "teacher_none") & (seeds["column"] == "average")]
+    assert sorted(per_seed["seed"]) == [0, 1, 2] and set(per_seed["code_version"]) == {"commit-a"}
+    assert per_seed["rate"].mean() == pytest.approx(line["rate"])
+
+
+def test_a_row_with_one_run_is_compared_as_a_checkpoint(seeded, tmp_path):
+    table = build_table(seeded)
+    d = delta(table.deltas, "oracle")  # untrained: matched with the default's first seed
+    only_run, both = N - DEFAULT[0], DEFAULT[0]
+    assert d["test"] == "mcnemar" and d["pair_seeds"] == "-v0"
+    assert (d["n_pairs"], d["both"], d["only_run"], d["only_default"]) == (N, both, only_run, 0)
+    assert d["p_value"] == pytest.approx(binomtest(only_run, only_run).pvalue)
+    assert "seed variance is not estimated for oracle" in table.notes[0]
+    main = write_table(table, tmp_path / "out").markdown.read_text().split("## Matched")[0]
+    row = next(line for line in main.splitlines() if line.startswith("| reference | oracle"))
+    assert " ckpt |" in row
+
+
+def test_one_seed_per_row_says_seed_variance_is_not_estimated(tmp_path):
+    store = Store(tmp_path / "results")
+    fill_seeds(store, {"default": ("default", in_domain({0: (12, N)})),
+                       "blind": ("reference", in_domain({0: (3, N)}))})  # fmt: skip
+    table = build_table(store)
+    assert not table.has_seeds
+    assert table.notes[0].startswith("one training seed per row: seed variance is not estimated")
+    assert "comparison of checkpoints" in table.notes[0]
+    d = delta(table.blind_deltas, "default")
+    assert d["test"] == "mcnemar" and d["p_value"] == pytest.approx(binomtest(9, 9).pvalue)
+    power = next(n for n in table.section_notes["perturbed"] if "In-domain avg:" in n)
+    assert "between checkpoints" in power and "seed variance not estimated" in power
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    assert "> note: one training seed per row: seed variance is not estimated" in md
+    main = md.split("## Success under perturbation")[1]
+    assert " ckpt" not in main and " s=" not in main and "## Episode-level paired" not in md
+
+
+def test_reruns_of_a_row_and_seed_are_superseded_with_a_note(tmp_path):
+    store = Store(tmp_path / "results")
+    old = fill_seeds(store, {"default": ("default", in_domain({0: (2, N), 1: (10, N)}))})
+    new = fill_seeds(store, {"default": ("default", in_domain({0: (12, N)}))},
+                     code_version="commit-b", extra_config={"retrained": True})  # fmt: skip
+    table = build_table(store)
+    assert set(table.runs["run_id"]) == {new[("default", 0)], old[("default", 1)]}
+    assert list(table.superseded["run_id"]) == [old[("default", 0)]]
+    note = next(n for n in table.notes if "superseded" in n)
+    assert old[("default", 0)] in note and new[("default", 0)] in note
+    assert "seed 0" in note and "commit-a" in note and "commit-b" in note
+    assert cell(table, "default")["rate"] == pytest.approx((12 / N + 10 / N) / 2)
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    assert f"> note: {note}" in md
+
+
+def test_power_rests_on_the_pooled_between_seed_sd(seeded):
+    table = build_table(seeded)
+    note = next(n for n in table.section_notes["perturbed"] if "In-domain avg:" in n)
+    seeded_rates = [rates(DEFAULT), rates(TEACHER), rates(BLIND)]
+    pooled = np.sqrt(sum(((r - r.mean()) ** 2).sum() for r in seeded_rates) / (3 * 2))
+    d = float(stats.detectable_two_sample_difference(pooled, 3))
+    assert "configuration-level difference" in note and "two-sample t-test" in note
+    assert f"±{100 * d:.1f} pp at n = 3 seeds per row" in note
+    assert f"between-seed SD {100 * pooled:.1f} pp" in note and "6 degrees of freedom" in note
+    assert f"{N} valid episodes per seed" in note
+
+
+def test_chunked_scans_pair_the_same_seeds(seeded, monkeypatch):
+    import bench.report.table as report
+
+    whole = build_table(seeded)
+    monkeypatch.setattr(report, "MASK_BITS", 8)  # 6 reference runs lead, 2 others per scan
+    chunked = build_table(seeded)
+    key = ["name", "group", "column"]
+    for frame in ("cells", "deltas", "blind_deltas"):
+        pd.testing.assert_frame_equal(
+            getattr(whole, frame).sort_values(key).reset_index(drop=True),
+            getattr(chunked, frame).sort_values(key).reset_index(drop=True),
+        )
+
+
+def seeded_with_categories() -> dict:
+    rows = {}
+    for name, axis, ks in (("default", "default", DEFAULT), ("teacher_none", "teacher", TEACHER),
+                           ("blind", "reference", BLIND)):  # fmt: skip
+        rows[name] = (axis, {s: {("A", "in_domain", 0, "perturbed"): rate_string(k, N),
+                                 ("A", "camera", 1, "perturbed"): rate_string(k // 2, 10),
+                                 ("A", "camera", 1, "clean"): rate_string(k // 2 + 1, 10)}
+                             for s, k in ks.items()})  # fmt: skip
+    return rows
+
+
+def test_figures_show_every_seed_and_name_the_suite(tmp_path, monkeypatch):
+    suite = tmp_path / "my_suite_file.yaml"
+    suite.write_text("name: quick_push\ntasks: {}\n")
+    store = Store(tmp_path / "results")
+    fill_seeds(store, seeded_with_categories(), suite="a931d8ea66236fe1", suite_path=suite)
+    figures = {}
+    original = plots.save_figure
+
+    def keep(fig, path, max_width_px=None):
+        points = [line for ax in fig.axes for line in ax.get_lines()
+                  if line.get_markersize() < 3.5 and line.get_linestyle() == "None"]  # fmt: skip
+        figures[path.name] = (fig._suptitle.get_text(), sum(len(p.get_xdata()) for p in points))
+        return original(fig, path, max_width_px)
+
+    monkeypatch.setattr(plots, "save_figure", keep)
+    table = build_table(store)
+    assert table.suite_label == "quick_push (a931d8ea66236fe1)"
+    written = write_table(table, tmp_path / "out")
+    assert written.markdown.read_text().startswith("# Ablation table (quick_push (a931d8ea6")
+    for name, (title, _) in figures.items():
+        assert "quick_push (a931d8ea66236fe1)" in title, name
+    # Three rows of 3 seeds in 3 panels (In-domain avg, camera, Total); the forest has two rows
+    # of 3 seeds against the default in 2 panels; levels: 3 rows of 3 seeds at one level.
+    assert figures["ablation_categories.png"][1] == 3 * 3 * 3
+    assert figures["ablation_forest.png"][1] == 2 * 3 * 2
+    assert figures["ablation_levels.png"][1] == 3 * 3
+    for path in written.plots:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    suite.unlink()  # the file moved: the name falls back to its stem
+    assert build_table(store).suite_label == "my_suite_file (a931d8ea66236fe1)"
