@@ -6,6 +6,7 @@ PROFILE   ?= quick
 SUITE     ?= suites/quick_push.yaml
 GRID      ?= suites/ablations/arps.yaml
 RESULTS   ?= results
+SEEDS     ?=
 STAMP     := $(VENV)/.installed
 
 .PHONY: setup setup-system test test-slow lint ablation-table bench clean
@@ -31,7 +32,8 @@ lint: setup
 	$(VENV)/bin/ruff check bench models tests
 
 ablation-table: setup
-	$(VENV)/bin/perturbation-suite run $(GRID) --profile $(PROFILE) --suite $(SUITE) --results $(RESULTS)
+	$(VENV)/bin/perturbation-suite run $(GRID) --profile $(PROFILE) --suite $(SUITE) --results $(RESULTS) \
+	  $(if $(SEEDS),--seeds $(SEEDS))
 	$(VENV)/bin/perturbation-suite table --results $(RESULTS) --out $(RESULTS) --reference
 
 bench: setup
