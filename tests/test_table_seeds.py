@@ -247,3 +247,11 @@ def test_figures_show_every_seed_and_name_the_suite(tmp_path, monkeypatch):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
     suite.unlink()  # the file moved: the name falls back to its stem
     assert build_table(store).suite_label == "my_suite_file (a931d8ea66236fe1)"
+
+
+def test_benchmark_times_rows_of_several_seeds(capsys):
+    from bench.cli import main
+
+    assert main(["benchmark", "table", "--rows", "600", "--runs", "3", "--seeds", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "600 synthetic episodes over 6 runs (3 rows x 2 seeds)" in printed

@@ -60,6 +60,9 @@ class TableBenchmarkArgs:
     """Seed of the synthetic outcomes."""
     write: bool = False
     """Also time write_table (Markdown, CSV, LaTeX and the three PNG plots)."""
+    seeds: int = 1
+    """Training seeds per table row: each row is that many runs (its name, `seed` in the config),
+    so the seed-level statistics are timed too; the rows are spread over every run."""
 
 
 def _run_names(n: int) -> list[str]:
@@ -99,32 +102,46 @@ def _records(rng: np.random.Generator, rows: int, skill: float) -> list[EpisodeR
     ]
 
 
-def fill_synthetic_store(store: Store, rows: int, runs: int, seed: int = 0) -> int:
-    """Writes about `rows` synthetic episodes over `runs` runs; returns the rows written."""
+def fill_synthetic_store(store: Store, rows: int, runs: int, seed: int = 0, seeds: int = 1) -> int:
+    """Writes about `rows` synthetic episodes over `runs` table rows of `seeds` runs each (one
+    per training seed, the seeds' skills scattered about the row's); returns the rows written."""
     rng = np.random.default_rng(seed)
-    written = 0
+    written, total = 0, runs * seeds
     for i, name in enumerate(_run_names(runs)):
-        config = {"name": name, "axis": AXES.get(name, "other"), "synthetic": True}
-        run_id = store.ensure_run(name, config, "synthetic", None, "synthetic-suite")
-        per_run = rows // runs + (1 if i < rows % runs else 0)
-        written += store.record_episodes(run_id, _records(rng, per_run, rng.uniform(0.3, 0.95)))
+        skill = rng.uniform(0.3, 0.95)
+        for s in range(seeds):
+            config = {"name": name, "axis": AXES.get(name, "other"), "synthetic": True}
+            if seeds > 1:
+                config["seed"] = s  # as the grid records a training seed
+            run_id = store.ensure_run(name, config, "synthetic", None, "synthetic-suite")
+            j = i * seeds + s
+            per_run = rows // total + (1 if j < rows % total else 0)
+            # One seed keeps the outcomes (and so the timings) of the benchmark before seeds.
+            seed_skill = (
+                skill if seeds == 1 else float(np.clip(skill + rng.normal(0, 0.05), 0.05, 1))
+            )
+            written += store.record_episodes(run_id, _records(rng, per_run, seed_skill))
     return written
 
 
 def benchmark_table(args: TableBenchmarkArgs) -> dict[str, float]:
     """Fills a temporary store and times build_table (and write_table); returns the figures."""
-    if args.rows < 1 or args.runs < 1:
-        raise UserError(f"--rows and --runs must be positive, got {args.rows} and {args.runs}")
+    if args.rows < 1 or args.runs < 1 or args.seeds < 1:
+        raise UserError(
+            f"--rows, --runs and --seeds must be positive, got {args.rows}, {args.runs} and "
+            f"{args.seeds}"
+        )
     with tempfile.TemporaryDirectory(prefix="arps-table-bench-") as tmp:
         store = Store(tmp)
         t0 = time.perf_counter()
-        written = fill_synthetic_store(store, args.rows, args.runs, args.seed)
+        written = fill_synthetic_store(store, args.rows, args.runs, args.seed, args.seeds)
         t1, cpu1 = time.perf_counter(), time.process_time()
         table = build_table(store)
         t2, cpu2 = time.perf_counter(), time.process_time()
         figures = {
             "rows": float(written),
             "runs": float(len(table.runs)),
+            "table_rows": float(len(table.rows)),
             "generate_s": t1 - t0,
             "build_s": t2 - t1,
             "build_cpu_s": cpu2 - cpu1,

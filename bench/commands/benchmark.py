@@ -41,6 +41,9 @@ def _table_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=defaults.runs, help="runs (table rows)")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of the outcomes")
     parser.add_argument(
+        "--seeds", type=int, default=defaults.seeds, help="training seeds (runs) per table row"
+    )
+    parser.add_argument(
         "--write", action="store_true", help="also time writing the files and plots"
     )
 
@@ -48,17 +51,20 @@ def _table_arguments(parser: argparse.ArgumentParser) -> None:
 def _table_run(args: argparse.Namespace) -> list[str]:
     from bench.benchmarks.report import TableBenchmarkArgs, benchmark_table
 
-    figures = benchmark_table(TableBenchmarkArgs(args.rows, args.runs, args.seed, args.write))
+    figures = benchmark_table(
+        TableBenchmarkArgs(args.rows, args.runs, args.seed, args.write, args.seeds)
+    )
     rows, build = int(figures["rows"]), figures["build_s"]
     verdict = "within" if build <= TABLE_BAR_S else "OVER"
+    per_row = f" ({int(figures['table_rows'])} rows x {args.seeds} seeds)" if args.seeds > 1 else ""
     lines = [
-        f"table: {rows:,} synthetic episodes over {int(figures['runs'])} runs "
+        f"table: {rows:,} synthetic episodes over {int(figures['runs'])} runs{per_row} "
         f"(generated and stored in {figures['generate_s']:.1f} s)",
         f"table: build_table {build:.2f} s wall, {figures['build_cpu_s']:.2f} s CPU ({verdict} "
         f"the {TABLE_BAR_S:.0f} s bar at 1,000,000 rows)",
     ]
     if "write_s" in figures:
-        lines.append(f"table: write_table (md, csv, tex, 2 png) {figures['write_s']:.2f} s")
+        lines.append(f"table: write_table (md, 2 csv, tex, 3 png) {figures['write_s']:.2f} s")
     return lines
 
 
