@@ -314,3 +314,28 @@ def test_ema_checkpoint_holds_the_average_and_resumes_exactly(
 def test_ema_power_out_of_range_is_refused_naming_the_field() -> None:
     with pytest.raises(ConfigError, match="ema_power"):
         tiny_cfg(ema=True, ema_power=0.0)
+
+
+def _reference_shift(frames: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:
+    """The clamped index gather random_shift replaced (the definition it must reproduce)."""
+    b, _, views, h, w, _ = frames.shape
+    shifts = torch.randint(-pad, pad + 1, (b, views, 2), generator=generator)
+    out = torch.empty_like(frames)
+    rows, cols = torch.arange(h), torch.arange(w)
+    for i in range(b):
+        for v in range(views):
+            dy, dx = (int(s) for s in shifts[i, v])
+            r, c = (rows + dy).clamp(0, h - 1), (cols + dx).clamp(0, w - 1)
+            out[i, :, v] = frames[i, :, v][:, r][:, :, c]
+    return out
+
+
+@pytest.mark.parametrize(("side", "pad"), [(16, 3), (32, 2), (8, 3)])
+def test_random_shift_copies_are_bit_identical_to_the_clamped_gather(side, pad) -> None:
+    from bench.training.augment import random_shift
+
+    frames = torch.randint(0, 256, (6, 9, 2, side, side, 3), dtype=torch.uint8)
+    for seed in range(8):
+        expected = _reference_shift(frames, pad, torch.Generator().manual_seed(seed))
+        got = random_shift(frames, pad, torch.Generator().manual_seed(seed))
+        assert torch.equal(got, expected)

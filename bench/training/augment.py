@@ -15,19 +15,31 @@ import torch
 def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:
     """frames: uint8 [B, T, V, H, W, C] -> the same shape, each (window, view) shifted.
 
-    A loop over (window, view) of two index gathers: on one CPU thread it measured faster than
-    one batched advanced-indexing gather (20 vs 41 ms for 16 windows of 9 x 2 frames at 64 px)
-    and than replicate-padding then cropping (28 ms)."""
+    Output pixel (y, x) of a (window, view) is input pixel (clamp(y + dy), clamp(x + dx)): per
+    (window, view) one slice copy of the part that stays inside the image, then the replicated
+    edge columns and rows, all plain strided copies (no index gathers). Bit-identical to the
+    gather it replaced and about 10x faster on one CPU thread (12 vs 122 ms for 32 windows of
+    9 x 2 frames at 64 px under load; docs/journal/2026-12-17-training-throughput.md)."""
     if pad <= 0:
         return frames
     b, _, views, h, w, _ = frames.shape
-    shifts = torch.randint(-pad, pad + 1, (b, views, 2), generator=generator)
+    shifts = torch.randint(-pad, pad + 1, (b, views, 2), generator=generator).tolist()
     out = torch.empty_like(frames)
-    rows, cols = torch.arange(h), torch.arange(w)
     for i in range(b):
         for v in range(views):
-            dy, dx = (int(s) for s in shifts[i, v])
-            r = (rows + dy).clamp(0, h - 1)
-            c = (cols + dx).clamp(0, w - 1)
-            out[i, :, v] = frames[i, :, v][:, r][:, :, c]
+            dy = max(-(h - 1), min(h - 1, shifts[i][v][0]))
+            dx = max(-(w - 1), min(w - 1, shifts[i][v][1]))
+            src, dst = frames[i, :, v], out[i, :, v]
+            # Source rows ys..ys+n-1 land on rows yd..yd+n-1 (likewise columns).
+            ys, yd, n = (dy, 0, h - dy) if dy >= 0 else (0, -dy, h + dy)
+            xs, xd, m = (dx, 0, w - dx) if dx >= 0 else (0, -dx, w + dx)
+            dst[:, yd : yd + n, xd : xd + m] = src[:, ys : ys + n, xs : xs + m]
+            if dx > 0:  # the columns past the right edge repeat the last column
+                dst[:, yd : yd + n, m:] = src[:, ys : ys + n, w - 1 :]
+            elif dx < 0:
+                dst[:, yd : yd + n, :xd] = src[:, ys : ys + n, :1]
+            if dy > 0:  # then the rows past the bottom edge repeat the last row, full width
+                dst[:, n:] = dst[:, n - 1 : n]
+            elif dy < 0:
+                dst[:, :yd] = dst[:, yd : yd + 1]
     return out

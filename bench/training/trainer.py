@@ -549,13 +549,17 @@ def fitted_model_config(model: PolicyConfig, sample: dict, teacher_dim: int) -> 
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    """AdamW, betas (0.9, 0.95); weight decay on matrices only (nanoGPT's split)."""
+    """AdamW, betas (0.9, 0.95); weight decay on matrices only (nanoGPT's split).
+
+    `foreach`: one multi-tensor kernel per update op instead of a Python loop over the ~280
+    parameters, bit-identical to the loop on the CPU and half its time (`fused` is faster still
+    but rounds differently)."""
     params = [p for p in model.parameters() if p.requires_grad]
     groups = [
         {"params": [p for p in params if p.dim() >= 2], "weight_decay": cfg.weight_decay},
         {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0},
     ]
-    return torch.optim.AdamW(groups, lr=cfg.lr, betas=ADAM_BETAS)
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=ADAM_BETAS, foreach=True)
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
