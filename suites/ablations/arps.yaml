@@ -10,10 +10,14 @@ description: ARPS ablations, one switch at a time from the default.
 suite: suites/quick_push.yaml   # overridden by --suite
 profile: quick             # overridden by --profile (quick | mini | paper)
 
-# Training seeds; every trained row is trained and evaluated once per seed.
+# Training seeds; every trained row is trained and evaluated once per seed, and the table pools
+# a row's seeds (mean of per-seed rates, t-interval and Welch test over seeds). Seeds of one
+# recipe differ by more than most single switches do, so a row with one seed says something
+# about that checkpoint only. `run --seeds 3,4,5` (`make ablation-table SEEDS=3,4,5`) replaces
+# them, e.g. for a replication on a disjoint seed set.
 seeds:
-  quick: [0]
-  mini: [0]
+  quick: [0, 1, 2]
+  mini: [0, 1]
   paper: [0, 1, 2]
 
 # Scripted-expert demonstrations collected once per profile and shared by every trained row.
@@ -22,12 +26,14 @@ demos:
   workers: 2
 
 # The rows a profile runs when `--only` is not given (`--only all` runs every row). The embedded
-# default (`make ablation-table`: quick profile, suites/quick_push.yaml, 30 minutes on two cores)
-# fits five trained ARPS-family rows at the profile's full 1,400 steps beside the references
-# (each more adds about 3 minutes); fewer steps per row left every row at the blind control's
-# level (README, "The embedded default"). mini and paper run the whole grid.
+# default (`make ablation-table`: quick profile, suites/quick_push.yaml, at most 35 minutes on
+# two cores) chooses seeds over rows: three seeds each of the ARPS default, the Fast-WAM-style
+# baseline, the plain conv BC and its blind control, and the scripted oracle. Each more
+# ARPS-family row costs three trainings (about 8 minutes); fewer steps per row left every row
+# at the blind control's level (docs/journal/2026-12-16-policies-see.md). mini and paper run
+# the whole grid.
 rows:
-  quick: [default, teacher_none, states_16, no_video_loss, fast_wam, conv_bc, blind, oracle]
+  quick: [default, fast_wam, conv_bc, blind, oracle]
 
 # The grid's training budget per profile, in place of the profile's own (`steps`, `batch_size`,
 # `lr`, `snapshot_every`), e.g. `train: {quick: {steps: 500}}` for a fast smoke run.
