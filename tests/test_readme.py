@@ -51,7 +51,9 @@ def _run(argv: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProc
     proc = subprocess.run(
         [str(CLI), *argv[1:]], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
     )
-    assert proc.returncode == 0, f"{shlex.join(argv)} exited {proc.returncode}:\n{proc.stderr[-3000:]}"
+    assert proc.returncode == 0, (
+        f"{shlex.join(argv)} exited {proc.returncode}:\n{proc.stderr[-3000:]}"
+    )
     return proc
 
 
