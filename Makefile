@@ -29,7 +29,7 @@ test-slow: setup
 	$(PY) -m pytest -q -m slow
 
 lint: setup
-	$(VENV)/bin/ruff check bench models tests
+	$(VENV)/bin/ruff check bench models tests examples
 
 ablation-table: setup
 	$(VENV)/bin/perturbation-suite run $(GRID) --profile $(PROFILE) --suite $(SUITE) --results $(RESULTS) \
