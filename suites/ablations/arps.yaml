@@ -27,13 +27,14 @@ demos:
 
 # The rows a profile runs when `--only` is not given (`--only all` runs every row). The embedded
 # default (`make ablation-table`: quick profile, suites/quick_push.yaml, at most 35 minutes on
-# two cores) chooses seeds over rows: three seeds each of the ARPS default, the Fast-WAM-style
-# baseline, the plain conv BC and its blind control, and the scripted oracle. Each more
-# ARPS-family row costs three trainings (about 8 minutes); fewer steps per row left every row
-# at the blind control's level (docs/journal/2026-12-16-policies-see.md). mini and paper run
-# the whole grid.
+# two cores) chooses seeds over rows: three seeds each of the ARPS default, the plain conv BC and
+# its blind control, and the scripted oracle. Each more ARPS-family row (fast_wam, an ablation)
+# costs three trainings, about 15 more minutes on two cores: `--only default,fast_wam,conv_bc,
+# blind,oracle` adds the Fast-WAM-style baseline. Fewer steps per row left every row at the
+# blind control's level (docs/journal/2026-12-16-policies-see.md). mini and paper run the whole
+# grid.
 rows:
-  quick: [default, fast_wam, conv_bc, blind, oracle]
+  quick: [default, conv_bc, blind, oracle]
 
 # The grid's training budget per profile, in place of the profile's own (`steps`, `batch_size`,
 # `lr`, `snapshot_every`), e.g. `train: {quick: {steps: 500}}` for a fast smoke run.
