@@ -49,13 +49,14 @@ def test_shipped_grid_has_the_report_rows_one_change_each() -> None:
     assert rows["blind"].config["blind"] is True and rows["blind"].axis == "reference"
     assert grid.train_overrides("paper") == {}
     quick = [r.name for r in grid.selected_rows("quick")]  # the embedded default's rows
-    assert {"default", "conv_bc", "blind", "oracle", "fast_wam"} <= set(quick)
+    assert {"default", "conv_bc", "blind", "oracle"} <= set(quick)
     assert len(quick) < len(rows) and [r.name for r in grid.selected_rows("mini")] == REPORT_ROWS
     assert not rows["oracle"].trained and rows["oracle"].config == {}
     for name, row in rows.items():  # each axis variant changes exactly one switch
         if row.axis not in ("default", "baseline", "reference"):
             assert len(row.overrides) == 1, name
-    assert grid.seeds_for("quick") == (0,) and grid.seeds_for("paper") == (0, 1, 2)
+    assert grid.seeds_for("quick") == (0, 1, 2) and grid.seeds_for("paper") == (0, 1, 2)
+    assert len(grid.seeds_for("mini")) >= 2  # a claim about a row rests on seeds
     assert grid.episodes_per_task("quick") >= 1
 
 
