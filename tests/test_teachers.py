@@ -309,3 +309,13 @@ def test_vggt_adapter_keeps_the_global_half_of_the_last_block_patch_tokens() -> 
     expected = expected.repeat_interleave(2, 0).repeat_interleave(2, 1)
     assert torch.allclose(field[0, ..., 1], expected)
     assert torch.allclose(field[:, 0, 0, 2], torch.tensor([1.0, 0.0]))
+
+
+def test_no_profile_caps_teacher_training_by_wall_clock():
+    """A wall-clock cap made the quick teacher (and every checkpoint trained on it) depend on
+    the machine's speed: 81 of 300 steps on a loaded machine, 197 on a quiet one."""
+    from bench.teachers.training import PROFILES
+
+    assert {name: args.time_limit_s for name, args in PROFILES.items()} == {
+        name: None for name in PROFILES
+    }

@@ -39,7 +39,9 @@ class TrainArgs:
     depth: int
     """encoder blocks"""
     time_limit_s: float | None
-    """wall-clock cap on training, so the profile's time promise holds on a slow machine"""
+    """optional wall-clock cap on training (None: run all `steps`). A cap makes the teacher,
+    and every checkpoint trained on it, depend on the speed of the machine, so no profile sets
+    one; it is there for a user who must bound a run's time and accepts that."""
     max_frames: int = 20_000
     """frames per camera kept in memory; beyond that, every k-th episode is used"""
     lr: float = 1e-3
@@ -55,8 +57,8 @@ class TrainArgs:
 
 
 PROFILES = {
-    "quick": TrainArgs(steps=300, batch_size=16, dim=64, depth=3, time_limit_s=75.0),
-    "mini": TrainArgs(steps=1500, batch_size=32, dim=128, depth=4, time_limit_s=780.0),
+    "quick": TrainArgs(steps=300, batch_size=16, dim=64, depth=3, time_limit_s=None),
+    "mini": TrainArgs(steps=1500, batch_size=32, dim=128, depth=4, time_limit_s=None),
     "paper": TrainArgs(
         steps=20000, batch_size=128, dim=256, depth=6, time_limit_s=None, max_frames=200_000
     ),
