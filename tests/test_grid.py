@@ -231,3 +231,27 @@ def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:
     path.write_text("axes: [unclosed\n")
     with pytest.raises(ConfigError, match="line"):
         load_grid(path)
+
+
+def test_shipped_mini_robustness_grid_asks_the_robustness_question() -> None:
+    """The four families on the mini recipe and data that met the in-domain bar, with seeds,
+    evaluated on >= 70 perturbed variants with clean twins and >= 50 in-domain episodes per
+    task."""
+    from bench.suite import load_suite
+
+    grid = load_grid(REPO / "suites" / "ablations" / "mini_robustness.yaml")
+    rows = {r.name: r for r in grid.selected_rows("mini")}
+    assert list(rows) == ["default", "fast_wam", "conv_bc", "blind"]
+    assert rows["default"].config["interface"] == "arps"
+    assert rows["fast_wam"].config["interface"] == "fast_wam"
+    assert rows["blind"].config["blind"] is True
+    assert grid.profile == "mini" and len(grid.seeds_for("mini")) >= 2
+    assert grid.episodes_per_task("mini") == 300
+    assert grid.eval.replan == 4 and grid.eval.clean_arm and grid.eval.categories is None
+    assert grid.suite is not None
+    suite = load_suite(REPO / grid.suite if not grid.suite.is_absolute() else grid.suite)
+    assert set(suite.tasks) == {"PickCube-v1", "PushCube-v1"}
+    assert suite.in_domain_episodes >= 50 and len(suite.categories) == 7
+    assert all(len(c.levels) >= 2 for c in suite.categories.values())
+    for task in suite.tasks:
+        assert len([v for v in suite.variants() if v.task == task]) >= 70

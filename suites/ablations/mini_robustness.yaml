@@ -1,0 +1,59 @@
+# The robustness question at the scale where the policies learn: does an ARPS-family design keep
+# its success under camera, robot, language, light, background, noise and layout perturbations
+# better than the alternatives? `perturbation-suite run suites/ablations/mini_robustness.yaml`
+# trains the ARPS default, the Fast-WAM-style baseline, the plain conv BC and its blind control
+# on the `mini` recipe and data that met the in-domain bar (PickCube-v1 + PushCube-v1, 300 demos
+# per task, 64 px, replan 4), and evaluates each seed on suites/mini_two_tasks.yaml: 50 in-domain
+# episodes and 70 perturbed variants with their clean twins per task. Every job is keyed by the
+# hash of its inputs, so an interrupted run continues where it stopped.
+#
+# Cost on the 2-core CPU machine: a `mini` ARPS or Fast-WAM-style training took 50-52 minutes
+# beside other jobs (3,000 steps x 32 windows at ~31 samples/s; docs/journal/2026-12-16-mini-
+# pickcube.md), conv BC about 5. Each evaluation is 380 episodes (100 in-domain, 140 perturbed,
+# 140 clean twins). With two seeds per trained row the grid is several hours of the two cores;
+# `--jobs` and `--executor ray` spread it over more, and `--device cuda` trains on a GPU.
+description: Mini robustness grid - ARPS, Fast-WAM-style, conv BC and blind on two tasks.
+
+suite: suites/mini_two_tasks.yaml
+profile: mini
+
+# Two seeds of every trained row (the table pools them, docs/orchestration.md); `--seeds 0,1,2`
+# adds a third.
+seeds:
+  mini: [0, 1]
+  quick: [0, 1]
+
+demos:
+  episodes_per_task: {mini: 300, quick: 100}
+  workers: 2
+
+rows:
+  mini: [default, fast_wam, conv_bc, blind]
+  quick: [default, fast_wam, conv_bc, blind]
+
+train: {}
+
+eval:
+  workers: 1
+  categories: null    # in-domain and all seven categories
+  clean_arm: true     # every perturbed variant beside its clean twin
+  replan: 4           # the replan at which the mini recipe met its bar (README)
+
+# The ARPS default, as in suites/ablations/arps.yaml.
+defaults:
+  interface: arps
+  teacher: jepa-mini
+  num_state_tokens: 32
+  extract_layer: mid
+  future_target: both
+  state_loss: both
+  detach_predictor_input: false
+  video_loss_weight: 1.0
+
+axes: {}
+products: []
+
+baselines:
+  - {name: fast_wam, axis: baseline, interface: fast_wam, teacher: none}
+  - {name: conv_bc, axis: reference, architecture: conv_bc, teacher: none}
+  - {name: blind, axis: reference, architecture: conv_bc, blind: true, teacher: none}
