@@ -67,7 +67,7 @@ def _run(args: argparse.Namespace) -> int:
     from bench.orchestrate.scheduler import RunArgs, run
 
     only = tuple(name.strip() for name in args.only.split(",") if name.strip())
-    seeds = _parse_seeds(args.seeds)
+    seeds = parse_seeds(args.seeds)
     summary = run(RunArgs(
         grid=args.grid, profile=args.profile, suite=args.suite, executor=args.executor,
         jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
@@ -77,14 +77,15 @@ def _run(args: argparse.Namespace) -> int:
     return summary.exit_code
 
 
-def _parse_seeds(text: str) -> tuple[int, ...]:
+def parse_seeds(text: str, option: str = "--seeds") -> tuple[int, ...]:
+    """`0,1,2` -> (0, 1, 2); a clear error naming the option otherwise."""
     from bench.core.errors import UserError
 
     parts = [part.strip() for part in text.split(",") if part.strip()]
     try:
         return tuple(int(part) for part in parts)
     except ValueError:
-        raise UserError(f"--seeds {text}: expected comma-separated integers, e.g. 0,1,2") from None
+        raise UserError(f"{option} {text}: expected comma-separated integers, e.g. 0,1,2") from None
 
 
 class _NotATerminal:

@@ -31,12 +31,53 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="suite hash (or a prefix) to tabulate when the store holds several suites "
         "(default: the suite of the most recently updated run)",
     )
+    parser.add_argument(
+        "--seeds",
+        default="",
+        help="comma-separated training seeds: tabulate runs of these seeds only (and the "
+        "untrained references), e.g. 0,1,2",
+    )
+    parser.add_argument(
+        "--replicate",
+        default="",
+        help="comma-separated training seeds disjoint from --seeds: also write their table to "
+        "OUT/replication/ and compare every Δ of the two tables in "
+        "OUT/ablation_replication.{md,csv} (exit 1 when they disagree)",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.report.output import make_table
+    from bench.commands.run import parse_seeds
+    from bench.core.errors import UserError
+    from bench.report.output import make_replication, make_table
 
-    report = make_table(args.results, args.out, args.reference, args.suite_hash)
-    print("\n".join(report.summary_lines()))
-    return 0
+    seeds = parse_seeds(args.seeds) if args.seeds else None
+    if not args.replicate:
+        report = make_table(args.results, args.out, args.reference, args.suite_hash, seeds)
+        print("\n".join(report.summary_lines()))
+        return 0
+    if seeds is None:
+        raise UserError("--replicate: give the first seed set with --seeds, e.g. --seeds 0,1,2")
+    first, second, rep, written = make_replication(
+        args.results, seeds, parse_seeds(args.replicate, "--replicate"), args.out, args.reference,
+        args.suite_hash,
+    )  # fmt: skip
+    for label, report in ((args.seeds, first), (args.replicate, second)):
+        print(f"## seeds {label}")
+        print("\n".join(report.summary_lines()))
+    for line in replication_lines(rep):
+        print(line)
+    print("wrote " + ", ".join(map(str, written)))
+    return 0 if rep.holds else 1
+
+
+def replication_lines(rep) -> list[str]:  # noqa: ANN001 (a Replication)
+    """The verdict and the failing cells, for the terminal."""
+    lines = [rep.summary()]
+    for _, cell in rep.failures.iterrows():
+        lines.append(
+            f"  {cell['verdict']}: {cell['name']} vs {cell['reference']}, {cell['group']} "
+            f"{cell['column']}: {100 * cell['delta_a']:+.1f} vs {100 * cell['delta_b']:+.1f}"
+        )
+    return lines

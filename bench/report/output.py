@@ -13,11 +13,13 @@ from pathlib import Path
 
 import pandas as pd
 
+from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
 from bench.report.plots import plot_categories, plot_forest, plot_levels
 from bench.report.reference import (
     REFERENCE_LABEL,
 )
+from bench.report.replication import Replication, compare_tables, write_replication
 from bench.report.table import (
     BLIND_COLUMNS,
     AblationTable,
@@ -34,7 +36,8 @@ from bench.store import Store
 # -- writing -------------------------------------------------------------------------------------
 
 
-def _markdown(df: pd.DataFrame) -> str:
+def markdown_table(df: pd.DataFrame) -> str:
+    """A DataFrame as a GitHub Markdown table (no index; `|` escaped)."""
     cells = [[str(v).replace("|", "\\|") for v in row] for row in df.itertuples(index=False)]
     lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
@@ -157,13 +160,13 @@ def write_table(
     general = [n for n in table.notes if not any(n in notes for notes in under.values())]
     md = [f"# Ablation table ({table.suite_label})", "", LEGEND, ""]
     md += [f"> note: {n}" for n in general] + ([""] if general else [])
-    md += ["## Success under perturbation", "", _markdown(main), ""]
+    md += ["## Success under perturbation", "", markdown_table(main), ""]
     md += [f"- {n}" for n in under["perturbed"]] + ([""] if under["perturbed"] else [])
-    md += ["## Matched clean control arm", "", _markdown(clean), ""]
+    md += ["## Matched clean control arm", "", markdown_table(clean), ""]
     md += [f"- {n}" for n in under["clean"]] + ([""] if under["clean"] else [])
     if table.has_seeds:
         md += ["## Episode-level paired comparisons within training seeds", "", PAIRS_LEGEND, ""]
-        md += [_markdown(pairs_frame(table)), ""]
+        md += [markdown_table(pairs_frame(table)), ""]
     tex = ["% requires \\usepackage{booktabs}"]
     tex.append(
         _latex(
@@ -196,7 +199,7 @@ def write_table(
             "Columns `published` are the ARPS report's LIBERO (in-domain "
             "average) and LIBERO-Plus figures; they are not measurements of this project.",
             "",
-            _markdown(ref),
+            markdown_table(ref),
             "",
         ]
         tex.append(
@@ -239,13 +242,13 @@ class TableReport:
         main = main_frame(self.table)
         keep = ["Axis", "Run", "In-domain avg", "Δ In-domain avg", BLIND_COLUMNS["in_domain"]]
         keep += ["Total", "Δ Total", BLIND_COLUMNS["perturbed"]]
-        lines = _markdown(main[[c for c in keep if c in main.columns]]).splitlines()
+        lines = markdown_table(main[[c for c in keep if c in main.columns]]).splitlines()
         if self.reference:
             ref = reference_frame(self.table)[
                 ["Run", "Published row", "Total ours", "Total published"]
             ]
             lines += ["", f"Total beside the {REFERENCE_LABEL}:"]
-            lines += _markdown(ref).splitlines()
+            lines += markdown_table(ref).splitlines()
         lines += [f"note: {n}" for n in self.table.notes]
         w = self.written
         files = (w.markdown, w.csv, w.seeds_csv, w.latex, *w.plots)
@@ -258,10 +261,32 @@ def make_table(
     out_dir: str | os.PathLike[str] | None = None,
     reference: bool = False,
     suite_hash: str | None = None,
+    seeds: tuple[int, ...] | None = None,
 ) -> TableReport:
     """build_table + write_table over the store in results_dir (the `table` command); out_dir
-    defaults to results_dir."""
+    defaults to results_dir; `seeds` keeps those training seeds only."""
     store = Store(results_dir, create=False)
-    table = build_table(store, suite_hash=suite_hash)
+    table = build_table(store, suite_hash=suite_hash, seeds=seeds)
     written = write_table(table, out_dir if out_dir is not None else results_dir, reference)
     return TableReport(table, written, reference)
+
+
+def make_replication(
+    results_dir: str | os.PathLike[str],
+    seeds: tuple[int, ...],
+    replicate: tuple[int, ...],
+    out_dir: str | os.PathLike[str] | None = None,
+    reference: bool = False,
+    suite_hash: str | None = None,
+) -> tuple[TableReport, TableReport, Replication, list[Path]]:
+    """The table of `seeds` (written to out_dir), the table of `replicate` (written to
+    out_dir/replication/) and their cell-by-cell comparison (out_dir/ablation_replication.*)."""
+    if set(seeds) & set(replicate):
+        shared = ", ".join(map(str, sorted(set(seeds) & set(replicate))))
+        raise UserError(f"--replicate: expected seeds disjoint from --seeds (both have {shared})")
+    out = Path(out_dir if out_dir is not None else results_dir)
+    first = make_table(results_dir, out, reference, suite_hash, seeds)
+    second = make_table(results_dir, out / "replication", reference, first.table.suite_hash,
+                        replicate)  # fmt: skip
+    rep = compare_tables(first.table, second.table, seeds, replicate)
+    return first, second, rep, write_replication(rep, out)

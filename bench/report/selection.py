@@ -166,6 +166,23 @@ def _status_note(run: pd.Series) -> str:
     return f"run {run['name']!r}{seed} ({run['run_id']}) has status {run['status']!r}: partial"
 
 
+def _only_seeds(
+    store: Store, runs: pd.DataFrame, seeds: tuple[int, ...]
+) -> tuple[pd.DataFrame, str]:
+    """The runs of the given training seeds, and of none (untrained references)."""
+    keep = runs["seed"].map(lambda s: no_seed(s) or s in seeds)
+    text = ", ".join(map(str, seeds))
+    if not (keep & ~runs["seed"].map(no_seed)).any():
+        found = sorted({s for s in runs["seed"] if not no_seed(s)}, key=seed_sort_key)
+        raise UserError(
+            f"{store.path}: --seeds {text}: no run of these training seeds (the store has seeds "
+            f"{', '.join(map(str, found)) or 'none'})"
+        )
+    left = int((~keep).sum())
+    note = f"training seeds {text} only (--seeds): {left} run(s) of other seeds left out"
+    return runs[keep].copy(), note
+
+
 def _rows(runs: pd.DataFrame) -> pd.DataFrame:
     """One line per table row (runs already in display order)."""
     grouped = runs.groupby("name", sort=False)
@@ -181,9 +198,13 @@ def _rows(runs: pd.DataFrame) -> pd.DataFrame:
     ).reset_index()
 
 
-def select_runs(store: Store, suite_hash: str | None = None) -> Selection:
+def select_runs(
+    store: Store, suite_hash: str | None = None, seeds: tuple[int, ...] | None = None
+) -> Selection:
     """The runs of one suite, one per (row name, training seed), in display order; see the module
-    docstring for the rule. Without `suite_hash` the suite of the most recently updated run."""
+    docstring for the rule. Without `suite_hash` the suite of the most recently updated run.
+    With `seeds`, only runs of those training seeds and runs without a seed (the untrained
+    references) are kept: the table of one seed set, e.g. for a replication."""
     runs = store.runs_df()
     if runs.empty:
         raise UserError(f"{store.path}: the results store holds no runs yet; evaluate some first")
@@ -199,6 +220,9 @@ def select_runs(store: Store, suite_hash: str | None = None) -> Selection:
     runs["seed"] = pd.Series([training_seed(c) for c in runs["config_json"]], index=runs.index,
                              dtype=object)  # fmt: skip
     runs["seed_key"] = [repr(seed_sort_key(s)) for s in runs["seed"]]
+    if seeds is not None:
+        runs, note = _only_seeds(store, runs, seeds)
+        notes.append(note)
     superseded = _superseded(runs)
     notes += [_superseded_note(row, runs) for _, row in superseded.iterrows()]
     runs = runs[~runs["run_id"].isin(superseded["run_id"])].copy()

@@ -478,9 +478,12 @@ def _missing_reference_note(name: str, rows: int) -> str:
     )
 
 
-def build_table(store: Store, suite_hash: str | None = None) -> AblationTable:
-    """Aggregates the store into the ablation table of one suite (see the module docstring)."""
-    found = sel.select_runs(store, suite_hash)
+def build_table(
+    store: Store, suite_hash: str | None = None, seeds: tuple[int, ...] | None = None
+) -> AblationTable:
+    """Aggregates the store into the ablation table of one suite (see the module docstring),
+    of the given training seeds only when `seeds` is set."""
+    found = sel.select_runs(store, suite_hash, seeds)
     runs = found.runs
     names = list(found.rows["name"])
     references = [r for r in (DEFAULT_ROW, BLIND_ROW) if r in names]

@@ -1,0 +1,164 @@
+"""The replication check: one grid's table on two disjoint sets of training seeds, side by side.
+
+A seed-level claim of the table ("this row is above the default", a star) is a claim about the
+configuration, so a second set of seeds of the same grid should not contradict it. The check
+compares every Δ the main table shows (against the `default` row and against the `blind`
+control, in-domain and perturbed columns) between the two tables:
+
+- `opposite stars`: starred in both, with opposite signs: the tables contradict each other;
+- `sign differs`: starred in one, and the other's Δ is zero or of the other sign;
+- otherwise the two agree (`both starred`, `starred in A`, `starred in B`, `neither starred`).
+
+The replication holds when no cell is `opposite stars` or `sign differs`. A Δ that is starred in
+one table only is not a failure: with three seeds a row has little power (the power note of each
+table says how little), so a real effect is often starred in one seed set and not the other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.core.files import atomic_write_text
+from bench.report.table_model import AblationTable
+
+COMPARED_GROUPS = ("in_domain", "perturbed")
+FAILURES = ("opposite stars", "sign differs")
+KEYS = ["reference", "name", "group", "column"]
+
+
+@dataclass
+class Replication:
+    """Every compared Δ of the two tables: reference, name, group, column, then delta, p_value,
+    significant, test and n_seeds for table A (`_a`) and table B (`_b`), and `verdict`."""
+
+    seeds_a: tuple[int, ...]
+    seeds_b: tuple[int, ...]
+    cells: pd.DataFrame
+
+    @property
+    def failures(self) -> pd.DataFrame:
+        """The cells where the two seed sets disagree (FAILURES)."""
+        return self.cells[self.cells["verdict"].isin(FAILURES)]
+
+    @property
+    def holds(self) -> bool:
+        return self.failures.empty
+
+    def summary(self) -> str:
+        c = self.cells
+        starred_a, starred_b = int(c["significant_a"].sum()), int(c["significant_b"].sum())
+        both = int((c["significant_a"] & c["significant_b"]).sum())
+        head = (
+            f"replication seeds {_seeds(self.seeds_a)} vs {_seeds(self.seeds_b)}: {len(c)} Δ "
+            f"compared, {starred_a} starred with seeds {_seeds(self.seeds_a)}, {starred_b} with "
+            f"seeds {_seeds(self.seeds_b)}, {both} in both"
+        )
+        if self.holds:
+            return (
+                head
+                + "; holds (no Δ starred in opposite directions, every starred Δ has "
+                + ("the same sign in the other seed set)")
+            )
+        return head + f"; FAILS in {len(self.failures)} cell(s)"
+
+
+def compare_tables(
+    a: AblationTable, b: AblationTable, seeds_a: tuple[int, ...], seeds_b: tuple[int, ...]
+) -> Replication:
+    """The cell-by-cell comparison of two tables of the same suite (see the module docstring)."""
+    if a.suite_hash != b.suite_hash:
+        raise ValueError(f"tables of different suites: {a.suite_hash} vs {b.suite_hash}")
+    merged = _deltas_of(a).merge(_deltas_of(b), on=KEYS, how="inner", suffixes=("_a", "_b"))
+    merged["verdict"] = [_verdict(r) for r in merged.itertuples(index=False)]
+    return Replication(seeds_a, seeds_b, merged.reset_index(drop=True))
+
+
+def _deltas_of(table: AblationTable) -> pd.DataFrame:
+    keep = ["name", "group", "column", "delta", "p_value", "significant", "test", "n_seeds"]
+    parts = []
+    for reference, deltas in ((table.default_name, table.deltas),
+                              (table.blind_name, table.blind_deltas)):  # fmt: skip
+        if reference is None or deltas.empty:
+            continue
+        part = deltas[deltas["group"].isin(COMPARED_GROUPS)][keep].copy()
+        part.insert(0, "reference", reference)
+        parts.append(part)
+    if not parts:
+        return pd.DataFrame(columns=["reference", *keep])
+    return pd.concat(parts, ignore_index=True)
+
+
+def _verdict(row: object) -> str:
+    sig_a, sig_b = bool(row.significant_a), bool(row.significant_b)  # type: ignore[attr-defined]
+    sign_a, sign_b = np.sign(row.delta_a), np.sign(row.delta_b)  # type: ignore[attr-defined]
+    if sig_a and sig_b:
+        return "opposite stars" if sign_a != sign_b else "both starred"
+    if sig_a or sig_b:
+        starred, other = (sign_a, sign_b) if sig_a else (sign_b, sign_a)
+        if other != starred:
+            return "sign differs"
+        return "starred in A" if sig_a else "starred in B"
+    return "neither starred"
+
+
+def _seeds(seeds: tuple[int, ...]) -> str:
+    return ",".join(map(str, seeds))
+
+
+def _delta_text(delta: float, p: float, significant: bool, n_seeds: int) -> str:
+    if delta != delta:
+        return "—"
+    star = "*" if significant else ""
+    p_text = "" if p != p else f" p={p:.2g}"
+    return f"{100 * delta:+.1f}{star}{p_text} s={n_seeds}"
+
+
+def _delta_texts(cells: pd.DataFrame, side: str) -> list[str]:
+    columns = [f"{name}_{side}" for name in ("delta", "p_value", "significant", "n_seeds")]
+    return [_delta_text(*values) for values in cells[columns].itertuples(index=False)]
+
+
+def replication_frame(rep: Replication) -> pd.DataFrame:
+    """The comparison as display text, one line per compared Δ."""
+    c = rep.cells
+    a, b = f"Δ seeds {_seeds(rep.seeds_a)}", f"Δ seeds {_seeds(rep.seeds_b)}"
+    return pd.DataFrame(
+        {
+            "vs": c["reference"],
+            "Row": c["name"],
+            "Group": c["group"].map({"in_domain": "in-domain", "perturbed": "perturbed"}),
+            "Column": c["column"],
+            a: _delta_texts(c, "a"),
+            b: _delta_texts(c, "b"),
+            "Verdict": c["verdict"],
+        }
+    )
+
+
+def write_replication(rep: Replication, out_dir: Path) -> list[Path]:
+    """OUT/ablation_replication.md (summary, legend, every compared Δ) and .csv (the cells)."""
+    from bench.report.output import markdown_table
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md, csv = out_dir / "ablation_replication.md", out_dir / "ablation_replication.csv"
+    frame = replication_frame(rep)
+    lines = [
+        f"# Replication: training seeds {_seeds(rep.seeds_a)} vs {_seeds(rep.seeds_b)}",
+        "",
+        rep.summary() + ".",
+        "",
+        "Each Δ is the table's own (Welch over per-seed rates with >= 2 seeds a side, else the "
+        "checkpoints' McNemar test), in points, `*` at p < 0.05. A cell fails when it is starred "
+        "in both seed sets in opposite directions (`opposite stars`) or starred in one and of "
+        "the other sign, or zero, in the other (`sign differs`).",
+        "",
+        markdown_table(frame),
+        "",
+    ]
+    atomic_write_text(md, "\n".join(lines))
+    atomic_write_text(csv, rep.cells.to_csv(index=False))
+    return [md, csv]
