@@ -45,7 +45,8 @@ def small_suite(tmp_path_factory) -> Path:
     raw = yaml.safe_load((ROOT / "suites" / "quick.yaml").read_text())
     raw["tasks"] = {TASK: {**raw["tasks"][TASK], "max_episode_steps": LIMIT}}
     raw["in_domain"]["episodes"] = 2
-    raw["categories"] = {k: raw["categories"][k] for k in ("light", "background", "noise")}
+    kept = ("camera", "light", "background", "noise")
+    raw["categories"] = {k: raw["categories"][k] for k in kept}
     path = tmp_path_factory.mktemp("suite") / "small.yaml"
     path.write_text(yaml.safe_dump(raw))
     return path
@@ -200,12 +201,18 @@ def test_full_analysis_values_and_files(full_run) -> None:
 
     inv = _value(df, analysis="invariance", metric="normalised_distance")
     assert (inv["value"] >= 0).all() and np.isfinite(inv["value"]).all()
-    assert set(inv["category"]) == {"clean", "light", "background", "noise"}
+    assert set(inv["category"]) == {"clean", "camera", "light", "background", "noise"}
     assert len(_value(inv, category="noise")) == 6  # 5 corruptions at severity 3, and the mean
     rerender = _value(inv, category="clean", condition="rerender")["value"].item()
     assert rerender < 0.05  # restoring the saved state reproduces the clean state
     assert _value(inv, category="light", condition="L3")["value"].item() > rerender
     assert _value(df, metric="between_scene_distance")["value"].item() > 0
+    # The chunk of every view of a scene is denoised from the same noise: a restored state
+    # gives the clean chunk back, and different scenes give different chunks.
+    chunk = _value(df, analysis="invariance", metric="normalised_chunk_distance")
+    assert set(chunk["category"]) == set(inv["category"]) and (chunk["value"] >= 0).all()
+    assert _value(chunk, category="clean", condition="rerender")["value"].item() < 0.05
+    assert _value(df, metric="between_scene_chunk_distance")["value"].item() > 0
     change = _value(df, metric="success_change_points").set_index("category")
     assert change.loc["light", "value"] == -100.0 and change.loc["light", "n"] == 1
     assert change.loc["noise", "value"] == 0.0
@@ -217,8 +224,8 @@ def test_full_analysis_values_and_files(full_run) -> None:
     rates = _value(df, analysis="noise", metric="success_rate")
     assert rates["value"].between(0, 1).all()
     overall = _value(rates, category="all")
-    assert list(overall["condition"]) == ["dose 0", "dose 1"] and (overall["n"] == 4).all()
-    assert set(rates["category"]) == {"all", "in_domain", "light", "background", "noise"}
+    assert list(overall["condition"]) == ["dose 0", "dose 1"] and (overall["n"] == 5).all()
+    assert set(rates["category"]) == {"all", "in_domain", "camera", "light", "background", "noise"}
     assert _value(df, metric="drop_points", category="all")["value"].between(-100, 100).all()
     assert _value(df, metric="state_rms")["value"].item() > 0
 
@@ -236,7 +243,7 @@ def test_dose_zero_reproduces_the_plain_policy_closed_loop(full_run, policy_dir,
     _, out = full_run
     episodes = pd.read_csv(out / "state_noise_episodes.csv")
     dose0 = episodes[episodes["dose"] == 0.0]
-    assert len(dose0) == 4 and dose0["error"].isna().all()
+    assert len(dose0) == 5 and dose0["error"].isna().all()
     plain = CheckpointPolicy(policy_dir)
     for rec in dose0.itertuples():
         variant = pool.suite.variant(rec.variant_id)
@@ -278,3 +285,32 @@ def test_noise_variant_set_is_spread_over_tasks_and_levels(full_suite) -> None:
         assert len({v.task for v in own}) == 4 and len({v.level for v in own}) == 4
     everything = stratified_variants(full_suite, 10_000)
     assert {v.id for v in everything} == {v.id for v in full_suite.all_variants()}
+
+
+def test_conv_bc_state_is_its_image_features_and_chunks_follow_the_noise_seed(
+    quick_dataset, samples, tmp_path
+) -> None:
+    """The invariance analysis reads the plain conv BC through the image features its MLP sees;
+    the state-noise intervention, which needs an interface, refuses it by name."""
+    import torch
+
+    from bench.analysis.states import StateTap, predict_chunks
+    from bench.core.errors import UserError
+
+    cfg = resolve_config("quick", {"steps": 5, "batch_size": 8, "architecture": "conv_bc",
+                                   "teacher": "none"})  # fmt: skip
+    policy = CheckpointPolicy(train(cfg, quick_dataset, tmp_path / "bc", progress=False))
+    n = 6
+    views = (samples.third_person[:n], samples.wrist[:n], samples.proprio[:n])
+    states = encode(policy, *views, samples.instructions[:n])
+    frames = torch.from_numpy(np.stack(views[:2], axis=1))
+    normed = (samples.proprio[:n] - policy.proprio_mean) / policy.proprio_std
+    expected = policy.model.context_features(
+        frames, torch.from_numpy(normed.astype("f4")), list(samples.instructions[:n])
+    )
+    assert states.shape == (n, 1, expected.shape[1])
+    assert np.allclose(states[:, 0], expected.numpy(), atol=1e-6)
+    chunks = predict_chunks(policy, *views, samples.instructions[:n], list(range(n)))
+    assert chunks.shape[0] == n and np.isfinite(chunks).all()
+    with pytest.raises(UserError, match="no state interface"), StateTap(policy.model):
+        pass

@@ -8,14 +8,22 @@ checkpoint, and states like those of the demonstrations), then the simulator sta
 - under each image corruption: every kind of `bench.sim.perturb.noise.corrupt` at the severity
   of each noise level of the suite (severity 3 when the suite has no noise category), applied to the
   clean third-person image as an evaluation does;
-- under each light and background level of the suite: `env.reset(variant)` rebuilds the scene
-  with the perturbation, then `set_state_dict(saved)` puts the robot and objects back;
+- under each camera, light and background level of the suite: `env.reset(variant)` rebuilds the
+  scene with the perturbation, then `set_state_dict(saved)` puts the robot and objects back (a
+  camera level moves the viewpoint, so it changes geometry as well as looks; the other two
+  change looks only);
 - clean again after a rebuild (`clean / rerender`): checks that restoring the state reproduces
   the clean state (normalised distance about 0).
 
 Distance: the cosine distance between the flattened clean and perturbed states, divided by the
 mean cosine distance between the clean states of different scenes of the same task (1.0: the
 perturbation moves the state as far as another episode of the task does); averaged over scenes.
+The same for the action chunk the policy predicts from each view (`normalised_chunk_distance`):
+the root-mean-square difference of the normalised chunks, divided by the mean between clean
+chunks of different scenes of the task. Every view of a scene is denoised from the same noise
+(seeded by the scene), so the chunk moves only because the observation does. A state that moves
+while the chunk stays is a perturbation the action expert ignores; a chunk that moves as far as
+another scene's is one that changes what the robot does.
 
 Success change: per category, perturbed-arm minus clean-arm success (points) over the variants
 whose both arms are stored, in the evaluations of the same checkpoint on the same suite; empty
@@ -33,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from bench.analysis.output import row
-from bench.analysis.states import encode
+from bench.analysis.states import encode, predict_chunks
 from bench.core.errors import UserError
 from bench.core.vocabulary import APPEARANCE_CATEGORIES
 from bench.policies.checkpoint import CheckpointPolicy
@@ -44,7 +52,8 @@ from bench.sim.perturb.noise import corrupt
 from bench.store import DB_NAME, Store
 from bench.suite import NOISE_KINDS, Suite, Variant, stable_seed
 
-CATEGORIES = ("noise", *APPEARANCE_CATEGORIES)
+RERENDERED = ("camera", *APPEARANCE_CATEGORIES)  # rebuilt scene, restored simulator state
+CATEGORIES = ("noise", *RERENDERED)
 DEFAULT_SEVERITY = 3
 
 
@@ -118,7 +127,7 @@ def render_scene(
             seed = stable_seed(suite.seed, f"{scene.id}/{kind}/{severity}")
             image = corrupt(clean["third_person"], kind, severity, seed)
             views.append(view("noise", f"{kind} s{severity}", {**clean, "third_person": image}))
-    for category in APPEARANCE_CATEGORIES:
+    for category in RERENDERED:
         for level, variant in level_variants(suite, scene.task, category, index):
             env.reset(variant)
             env.base.set_state_dict(saved)
@@ -147,33 +156,44 @@ def cosine_distance(a: np.ndarray, b: np.ndarray) -> float:
     return max(0.0, float(1.0 - cos))  # equal states can round to a hair below 0
 
 
-def distance_rows(name: str, views: list[View], states: np.ndarray) -> list[dict]:
-    """Normalised distances per condition and per category, and the normaliser itself."""
+def rms_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Root-mean-square difference of two arrays (two action chunks)."""
+    return float(np.sqrt(np.mean(np.square(a.astype(np.float64) - b.astype(np.float64)))))
+
+
+# (distance, normaliser metric, normalised metric) of what a view is mapped to.
+STATE_METRICS = (cosine_distance, "between_scene_distance", "normalised_distance")
+CHUNK_METRICS = (rms_distance, "between_scene_chunk_distance", "normalised_chunk_distance")
+
+
+def distance_rows(
+    name: str, views: list[View], states: np.ndarray, metrics: tuple = STATE_METRICS
+) -> list[dict]:
+    """Normalised distances per condition and per category, and the normaliser itself, of the
+    states (or chunks, with CHUNK_METRICS) the views were mapped to."""
+    distance, scale_metric, metric = metrics
     clean = {v.scene: z for v, z in zip(views, states, strict=True) if _is_clean(v)}
     tasks = {v.scene: v.task for v in views}
     between = [
-        cosine_distance(clean[a], clean[b])
-        for a in clean
-        for b in clean
-        if a < b and tasks[a] == tasks[b]
+        distance(clean[a], clean[b]) for a in clean for b in clean if a < b and tasks[a] == tasks[b]
     ]
     scale = max(float(np.mean(between)), 1e-12)
     by_condition: dict[tuple[str, str], list[float]] = {}
     for v, z in zip(views, states, strict=True):
         if not _is_clean(v):
-            distance = cosine_distance(clean[v.scene], z) / scale
-            by_condition.setdefault((v.category, v.condition), []).append(distance)
+            moved = distance(clean[v.scene], z) / scale
+            by_condition.setdefault((v.category, v.condition), []).append(moved)
     for category in CATEGORIES:
         pooled = [x for (c, _), xs in by_condition.items() if c == category for x in xs]
         if pooled:
             by_condition[(category, "mean")] = pooled
-    rows = [row("invariance", name, "between_scene_distance", scale, len(between), "clean")]
+    rows = [row("invariance", name, scale_metric, scale, len(between), "clean")]
     for (category, condition), values in by_condition.items():
         rows.append(
             row(
                 "invariance",
                 name,
-                "normalised_distance",
+                metric,
                 float(np.mean(values)),
                 len(values),
                 category,
@@ -210,6 +230,9 @@ def invariance_rows(
     for name, policy in policies.items():
         states = encode(policy, third, wrist, proprio, instructions, f"suite {suite.path}")
         rows += distance_rows(name, views, states)
+        scenes = [v.scene for v in views]
+        chunks = predict_chunks(policy, third, wrist, proprio, instructions, scenes)
+        rows += distance_rows(name, views, chunks, CHUNK_METRICS)
         rows += success_change_rows(name, policy.path, suite, results)
     return rows
 

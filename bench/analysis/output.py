@@ -26,6 +26,10 @@ TITLES = {
     ("invariance", "normalised_distance"): "Invariance: clean-vs-perturbed state distance / "
     "between-scene distance",
     ("invariance", "between_scene_distance"): "Invariance: mean cosine distance between scenes",
+    ("invariance", "normalised_chunk_distance"): "Invariance: clean-vs-perturbed action chunk "
+    "RMS difference / between-scene difference (same noise)",
+    ("invariance", "between_scene_chunk_distance"): "Invariance: mean RMS difference between the "
+    "chunks of different scenes",
     ("invariance", "success_change_points"): "Invariance: stored success change, perturbed - "
     "clean arm (points)",
     ("noise", "state_rms"): "State noise: state RMS (noise scale of dose 1)",
@@ -104,23 +108,35 @@ def plot_neighbours(df: pd.DataFrame, path: Path) -> Path:
 
 
 def plot_invariance(df: pd.DataFrame, path: Path) -> Path:
-    """Grouped bars: normalised distance per level / corruption, one bar per policy."""
-    part = df[(df["analysis"] == "invariance") & (df["metric"] == "normalised_distance")]
-    part = part[part["condition"] != "mean"]
-    labels = list(dict.fromkeys(part["category"] + " " + part["condition"]))
-    policies = list(dict.fromkeys(part["policy"]))
+    """Grouped bars per level / corruption, one bar per policy: the normalised state distance,
+    and below it the normalised action-chunk distance when the table has it."""
+    inv = df[(df["analysis"] == "invariance") & (df["condition"] != "mean")]
+    panels = [(m, y) for m, y in (
+        ("normalised_distance", "state distance / between-scene"),
+        ("normalised_chunk_distance", "chunk distance / between-scene"),
+    ) if (inv["metric"] == m).any()]  # fmt: skip
+    labels = list(dict.fromkeys(
+        inv.loc[inv["metric"] == panels[0][0], "category"]
+        + " " + inv.loc[inv["metric"] == panels[0][0], "condition"]
+    ))  # fmt: skip
+    policies = list(dict.fromkeys(inv["policy"]))
     width = 0.8 / max(1, len(policies))
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(labels) * max(1, len(policies))), 4.2))
-    for i, policy in enumerate(policies):
-        own = part[part["policy"] == policy]
-        values = dict(zip(own["category"] + " " + own["condition"], own["value"], strict=True))
-        xs = [k - 0.4 + (i + 0.5) * width for k in range(len(labels))]
-        ax.bar(xs, [values.get(label, math.nan) for label in labels], width, label=policy)
-    ax.axhline(1.0, color="grey", linestyle="--", label="between-scene distance")
-    ax.set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize="small")
-    ax.set_ylabel("state distance / between-scene distance")
-    ax.set_title("Invariance of the state to re-rendering and corruption")
-    ax.legend(fontsize="small")
+    fig, axes = plt.subplots(
+        len(panels), 1, squeeze=False, sharex=True,
+        figsize=(max(6.0, 0.5 * len(labels) * max(1, len(policies))), 3.4 * len(panels) + 0.8),
+    )  # fmt: skip
+    for ax, (metric, ylabel) in zip(axes[:, 0], panels, strict=True):
+        part = inv[inv["metric"] == metric]
+        for i, policy in enumerate(policies):
+            own = part[part["policy"] == policy]
+            values = dict(zip(own["category"] + " " + own["condition"], own["value"], strict=True))
+            xs = [k - 0.4 + (i + 0.5) * width for k in range(len(labels))]
+            ax.bar(xs, [values.get(label, math.nan) for label in labels], width, label=policy)
+        ax.axhline(1.0, color="grey", linestyle="--", label="between-scene distance")
+        ax.set_ylabel(ylabel)
+    axes[-1, 0].set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize="small")
+    axes[0, 0].set_title("Invariance of the state and the action chunk to re-rendering")
+    axes[0, 0].legend(fontsize="small")
     return save_figure(fig, path)
 
 

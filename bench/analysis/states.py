@@ -34,6 +34,11 @@ class StateTap:
         self._handle: Any = None
 
     def __enter__(self) -> StateTap:
+        if not hasattr(self.model, "interface"):
+            raise UserError(
+                f"{type(self.model).__name__} has no state interface to read or perturb (the "
+                "plain conv BC): only the invariance analysis applies to it"
+            )
         self._handle = self.model.interface.register_forward_hook(self._hook)
         return self
 
@@ -79,6 +84,8 @@ def encode(
         )
     frames = torch.from_numpy(np.stack([third_person, wrist], axis=1))
     normed = torch.from_numpy(((proprio - policy.proprio_mean) / policy.proprio_std).astype("f4"))
+    if not hasattr(policy.model, "interface"):
+        return _image_features(policy, frames, normed, instructions)
     out = []
     with StateTap(policy.model) as tap:
         for start in range(0, len(frames), BATCH):
@@ -92,6 +99,53 @@ def encode(
             )
             assert tap.last is not None
             out.append(tap.last.float().cpu().numpy())
+    return np.concatenate(out)
+
+
+def _image_features(
+    policy: CheckpointPolicy,
+    frames: torch.Tensor,
+    normed: torch.Tensor,
+    instructions: Sequence[str],
+) -> np.ndarray:
+    """The state of a model without an interface (the plain conv BC): the image features its MLP
+    reads, [n, 1, C]."""
+    out = []
+    for start in range(0, len(frames), BATCH):
+        end = start + BATCH
+        with torch.no_grad():
+            features = policy.model.context_features(
+                frames[start:end], normed[start:end], list(instructions[start:end])
+            )
+        if features is None:
+            raise UserError(f"{policy.path}: the blind control reads no images: it has no state")
+        out.append(features.float().cpu().numpy()[:, None])
+    return np.concatenate(out)
+
+
+def predict_chunks(
+    policy: CheckpointPolicy,
+    third_person: np.ndarray,
+    wrist: np.ndarray,
+    proprio: np.ndarray,
+    instructions: Sequence[str],
+    noise_seeds: Sequence[int],
+) -> np.ndarray:
+    """The normalised action chunks float32 [n, chunk, A] the checkpoint predicts from n raw
+    observations (as `encode` takes them), sample i denoised from the noise of seed
+    `noise_seeds[i]`: observations given the same seed differ in their chunks only through what
+    the policy sees."""
+    frames = torch.from_numpy(np.stack([third_person, wrist], axis=1))
+    normed = torch.from_numpy(((proprio - policy.proprio_mean) / policy.proprio_std).astype("f4"))
+    out = []
+    for i, seed in enumerate(noise_seeds):
+        chunk = policy.model.predict_chunk(
+            frames[i : i + 1],
+            normed[i : i + 1],
+            [instructions[i]],
+            generator=torch.Generator().manual_seed(int(seed)),
+        )
+        out.append(chunk.float().cpu().numpy())
     return np.concatenate(out)
 
 
