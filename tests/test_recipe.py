@@ -94,3 +94,32 @@ def test_blind_control_builds_no_image_encoder_and_ignores_frames() -> None:
         seeing.predict_chunk(frames, proprio, text),
         seeing.predict_chunk(torch.zeros_like(frames), proprio, text),
     )
+
+
+def test_color_jitter_recolours_each_view_once_for_all_frames() -> None:
+    from bench.training.augment import color_jitter
+
+    gen = torch.Generator().manual_seed(0)
+    frame = torch.randint(40, 200, (1, 1, 1, 8, 8, 3), generator=gen, dtype=torch.uint8)
+    frames = frame.expand(6, 9, 2, 8, 8, 3).contiguous()  # the same image everywhere
+    out = color_jitter(frames, 0.5, torch.Generator().manual_seed(1))
+    assert out.shape == frames.shape and out.dtype == torch.uint8
+    assert torch.equal(out, color_jitter(frames, 0.5, torch.Generator().manual_seed(1)))
+    assert (out == out[:, :1]).all()  # every frame of a (window, view) gets the same change
+    per_view = out[:, 0].float().mean(dim=(2, 3, 4))  # [windows, views] mean intensity
+    assert per_view.unique().numel() == 12  # every (window, view) its own draw
+    base = frame.float().mean()
+    assert ((per_view / base > 0.2) & (per_view / base < 2.5)).all()
+    assert torch.equal(color_jitter(frames, 0.0, torch.Generator()), frames)
+
+
+def test_color_jitter_is_a_recipe_switch_of_every_family() -> None:
+    from bench.core.errors import ConfigError
+
+    for architecture in ("arps", "conv_bc"):
+        cfg = resolve_config("quick", {"augment_color": 0.4, "architecture": architecture,
+                                       "teacher": "none"})  # fmt: skip
+        assert cfg.augment_color == 0.4
+    assert resolve_config("quick", {}).augment_color == 0.0
+    with pytest.raises(ConfigError, match="augment_color"):
+        resolve_config("quick", {"augment_color": 1.5}).validate()

@@ -402,6 +402,7 @@ GRID_TRAIN_FIELDS = {
     "snapshot_every": int,
     "lr": float,
     "ema": bool,
+    "augment_color": float,
 }
 
 

@@ -5,6 +5,14 @@ pixels in x and y, borders repeating the edge pixels (replicate-pad then crop). 
 (window, view), shared by all nine frames s0..s8 of the window, so the video objective still sees
 one consistent camera over time. With ~100 demonstrations it is what keeps a pixel policy from
 memorising the exact pixel position of each training scene.
+
+`color_jitter` changes brightness, contrast, saturation and the gain of each colour channel of
+each (window, view), again once for all frames of the window. Every demonstration is recorded
+under one lighting and one table and floor, so without it a pixel policy meets a new light or
+texture as a new scene: at `quick`, a light or background level of the suite moved the action
+chunk of the plain conv BC and of the ARPS default as far as another episode of the task does
+(the invariance analysis, docs/analyze.md). It is a switch of the training recipe, the same for
+every family (`augment_color`, off by default).
 """
 
 from __future__ import annotations
@@ -43,3 +51,31 @@ def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator) -> 
             elif dy < 0:
                 dst[:, :yd] = dst[:, yd : yd + 1]
     return out
+
+
+def color_jitter(frames: torch.Tensor, strength: float, generator: torch.Generator) -> torch.Tensor:
+    """frames: uint8 [B, T, V, H, W, C] -> the same shape, each (window, view) recoloured.
+
+    Per (window, view), factors drawn uniformly from [1 - s, 1 + s] (s = `strength`): brightness
+    (multiplies every channel), contrast (scales the distance to the image's mean grey), and
+    saturation (scales the distance to each pixel's grey); and one gain per colour channel from
+    [1 - s / 2, 1 + s / 2] (a tinted light). Applied in that order, then rounded and clipped
+    to [0, 255]. strength 0 returns the frames untouched."""
+    if strength <= 0:
+        return frames
+    b, _, views, _, _, channels = frames.shape
+
+    def draw(*shape: int, spread: float = strength) -> torch.Tensor:
+        u = torch.rand((b, views, *shape), generator=generator)
+        return (1.0 + spread * (2.0 * u - 1.0)).view(b, 1, views, 1, 1, shape[0] if shape else 1)
+
+    brightness, contrast, saturation = draw(), draw(), draw()
+    gain = draw(channels, spread=strength / 2)
+    x = frames.float() * brightness
+    grey_weights = torch.tensor([0.299, 0.587, 0.114])[:channels] if channels == 3 else None
+    mean = x.mean(dim=(1, 3, 4, 5), keepdim=True)
+    x = (x - mean) * contrast + mean
+    grey = (x * grey_weights).sum(-1, keepdim=True) if grey_weights is not None else x
+    x = (x - grey) * saturation + grey
+    x = x * gain
+    return x.round_().clamp_(0, 255).to(torch.uint8)

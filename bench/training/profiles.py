@@ -21,6 +21,7 @@ TRAIN_FIELDS = (
     "weight_decay",
     "grad_clip",
     "augment_shift",
+    "augment_color",
     "ema",
     "ema_power",
     "seed",

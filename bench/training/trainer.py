@@ -40,7 +40,7 @@ from bench.core.schedules import warmup_then_cosine
 from bench.data.episodes import load_meta
 from bench.data.windows import WindowDataset
 from bench.teachers.cache import TeacherCache
-from bench.training.augment import random_shift
+from bench.training.augment import color_jitter, random_shift
 from bench.training.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
 from models.registry import build_policy
@@ -72,6 +72,10 @@ class TrainConfig:
     augment_shift: float = 0.0625
     """Random-shift augmentation of the training frames, as a fraction of the image side (4 px at
     64 px); each view of a window is shifted once for all its frames. 0 disables it."""
+    augment_color: float = 0.0
+    """Colour-jitter augmentation of the training frames (brightness, contrast, saturation and
+    per-channel gain, each drawn from [1 - s, 1 + s] per view of a window; the gains from
+    [1 - s/2, 1 + s/2]); the same for every family. 0 disables it."""
     ema: bool = False
     """Evaluate an exponential moving average of the weights in place of the raw weights
     (diffusion_policy's EMAModel): the inference weights, snapshots and the sensitivity probe use
@@ -130,6 +134,10 @@ class TrainConfig:
             raise ModelConfigError("lr", f"expected > 0, got {self.lr}")
         if not 0 <= self.warmup_frac < 1:
             raise ModelConfigError("warmup_frac", f"expected in [0, 1), got {self.warmup_frac}")
+        if not 0 <= self.augment_color < 1:
+            raise ModelConfigError(
+                "augment_color", f"expected a strength in [0, 1), got {self.augment_color}"
+            )
         if not 0 <= self.augment_shift < 0.5:
             raise ModelConfigError(
                 "augment_shift", f"expected a fraction in [0, 0.5), got {self.augment_shift}"
@@ -420,6 +428,9 @@ class Trainer:
         batch = collate([self.dataset[i] for i in self.batch_indices(step)])
         pad = round(self.cfg.augment_shift * self.image_size[0])
         batch["frames"] = random_shift(batch["frames"], pad, _generator(self.cfg.seed, "aug", step))
+        batch["frames"] = color_jitter(
+            batch["frames"], self.cfg.augment_color, _generator(self.cfg.seed, "color", step)
+        )
         batch = to_device(batch, self.device)
         self.model.train()
         terms = self.model.compute_loss(batch, _generator(self.cfg.seed, "noise", step))
