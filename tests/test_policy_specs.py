@@ -177,3 +177,22 @@ def test_retry_errors_reevaluates_only_the_failed_episodes(tmp_path: Path, capsy
     again = store.episodes_df()
     assert len(again) == 4 and again["error"].isna().all()
     assert sorted(again["variant_id"]) == sorted(first["variant_id"])
+
+
+def test_checkpoint_training_seed_is_read_from_its_config(tmp_path) -> None:
+    """`eval --policy CKPT` stores the checkpoint's training seed with the run, so runs of one
+    row evaluated by hand pool by seed in the table."""
+    import json
+
+    from bench.policies.specs import checkpoint_training_seed
+
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "config.json").write_text(json.dumps({"config": {"seed": 4, "steps": 10}}))
+    assert checkpoint_training_seed(str(ckpt)) == 4
+    (ckpt / "config.json").write_text(json.dumps({"config": {"seed": True}}))
+    assert checkpoint_training_seed(str(ckpt)) is None
+    (ckpt / "config.json").write_text("not json")
+    assert checkpoint_training_seed(str(ckpt)) is None
+    assert checkpoint_training_seed("expert") is None
+    assert checkpoint_training_seed(str(tmp_path / "missing")) is None

@@ -22,7 +22,12 @@ from bench.core.devices import resolve_device
 from bench.core.errors import UserError
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, REPLAN, SCENE_CATEGORIES
 from bench.policies.protocol import Policy
-from bench.policies.specs import load_policy, policy_identity, prepare_policy
+from bench.policies.specs import (
+    checkpoint_training_seed,
+    load_policy,
+    policy_identity,
+    prepare_policy,
+)
 from bench.sim.rollout import EpisodeOutcome, run_episode
 from bench.store import EpisodeRecord, Store, write_eval_info
 from bench.suite import Suite, Variant, load_suite
@@ -153,7 +158,9 @@ def evaluate(
     check_robots(suite, sorted({v.task for v, _ in jobs}))  # before a worker builds a scene
     built = prepare_policy(policy_spec, suite)
     store = Store(results_dir)
+    seed = checkpoint_training_seed(policy_spec)
     run_config = {
+        **({"seed": seed} if seed is not None else {}),  # the table pools runs by it
         **(config or {}),
         "policy": policy_identity(policy_spec, built),
         "replan": replan,

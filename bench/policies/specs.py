@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import json
 import os
 import re
 import sys
@@ -154,6 +155,19 @@ def policy_identity(spec: str, policy: object | None = None) -> str:
         if f.is_file():
             h.update(f.read_bytes())
     return f"checkpoint:{h.hexdigest()[:16]}"
+
+
+def checkpoint_training_seed(spec: str) -> int | None:
+    """The training seed recorded in a checkpoint directory's config.json (`config.seed`), or
+    None for anything else (a built-in policy, an import spec, a server, a file without it)."""
+    path = Path(spec) / "config.json"
+    if spec in BUILTIN_SPECS or not path.is_file():
+        return None
+    try:
+        seed = json.loads(path.read_text()).get("config", {}).get("seed")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return seed if isinstance(seed, int) and not isinstance(seed, bool) else None
 
 
 def default_run_name(spec: str) -> str:

@@ -2,8 +2,9 @@
 
 A row of the table is a configuration: every run of the suite with that name (the grid names an
 evaluation after its row). A run's training seed is `seed` in its stored config (the grid writes
-it into every evaluation's config; an untrained reference, and a run evaluated by hand without a
-seed, has none). A row therefore holds one run per training seed.
+it into every evaluation's config, and `eval --policy CKPT` copies it from the checkpoint's
+config.json; an untrained reference has none). A row therefore holds one run per training
+seed.
 
 Rule for reruns: of several runs of one row with the same seed (a retrain, another commit, a
 changed config), the most recently updated run is used and every other one is listed in a note
