@@ -63,6 +63,9 @@ PARAMS: dict[str, dict[str, ParamSpec]] = {
         "direction_deg": ParamSpec("number", 0, 85, doc="tilt of the key light from vertical"),
         "color_shift": ParamSpec("number", 0, 1, doc="strength of a seeded colour tint"),
         "shadows": ParamSpec("bool", doc="shadows of the key light on or off"),
+        "fill": ParamSpec(
+            "number", 0, 2, doc="overhead fill light relative to the key (default 0.5; clean 1)"
+        ),
     },
     "background": {
         "table_texture": ParamSpec("choice", choices=TEXTURES, doc="generated table texture"),
@@ -287,6 +290,7 @@ def _resolve_light(p: dict[str, Any], rng: np.random.Generator, k: int) -> dict[
     p.setdefault("direction_deg", 45.0)
     p.setdefault("color_shift", 0.0)
     p.setdefault("shadows", True)
+    p.setdefault("fill", 0.5)
     p["azimuth_deg"] = round(float(rng.uniform(0, 360)), 3)
     tint = rng.uniform(0, 1, size=3)
     color = 1.0 - p["color_shift"] * (1.0 - tint / tint.max())

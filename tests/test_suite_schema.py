@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -178,3 +179,31 @@ def test_parsing_imports_neither_torch_nor_the_simulator() -> None:
         [sys.executable, "-c", code, str(FULL)], capture_output=True, text=True, cwd=ROOT
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_light_fill_defaults_to_half_the_key_and_reaches_the_scene() -> None:
+    """The overhead fill light is a level parameter; its default (0.5 of the key light) keeps
+    every existing light level as it was, and the clean scene's full fill is `fill: 1`."""
+    from bench.sim.perturb.scene import apply_lighting
+    from bench.suite import RESOLVERS
+
+    rng = np.random.default_rng(0)
+    base = RESOLVERS["light"]({"intensity": 2.0}, rng, 0)
+    assert base["fill"] == 0.5
+    full = RESOLVERS["light"]({"intensity": 2.0, "fill": 1.0}, np.random.default_rng(0), 0)
+
+    class Scene:
+        def __init__(self) -> None:
+            self.lights: list[tuple[list[float], list[float]]] = []
+
+        def set_ambient_light(self, color: list[float]) -> None:
+            self.ambient = color
+
+        def add_directional_light(self, direction, color, **_: object) -> None:
+            self.lights.append((list(direction), list(color)))
+
+    for params, share in ((base, 0.5), (full, 1.0)):
+        scene = Scene()
+        apply_lighting(scene, params)
+        (_, key), (fill_dir, fill) = scene.lights
+        assert fill_dir == [0, 0, -1] and np.allclose(fill, share * np.asarray(key))

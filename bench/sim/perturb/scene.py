@@ -175,7 +175,9 @@ def apply_lighting(scene: Any, p: dict[str, Any]) -> None:
     scene.add_directional_light(
         direction, color, shadow=bool(p["shadows"]), shadow_scale=5, shadow_map_size=1024
     )
-    scene.add_directional_light([0, 0, -1], (0.5 * np.asarray(color)).tolist())
+    # ManiSkill's clean scene has a fill of [1, 1, 1]; the suite's default (0.5) halves it, so
+    # every light level also dims the overhead light unless the level sets `fill: 1`.
+    scene.add_directional_light([0, 0, -1], (p.get("fill", 0.5) * np.asarray(color)).tolist())
 
 
 def _materials(actor: Any) -> list[Any]:
