@@ -15,6 +15,7 @@ import pandas as pd
 
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
+from bench.report.markdown import markdown_table
 from bench.report.plots import plot_categories, plot_forest, plot_levels
 from bench.report.reference import (
     REFERENCE_LABEL,
@@ -34,13 +35,6 @@ from bench.report.table import (
 from bench.store import Store
 
 # -- writing -------------------------------------------------------------------------------------
-
-
-def markdown_table(df: pd.DataFrame) -> str:
-    """A DataFrame as a GitHub Markdown table (no index; `|` escaped)."""
-    cells = [[str(v).replace("|", "\\|") for v in row] for row in df.itertuples(index=False)]
-    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
 
 
 _LATEX_ESCAPES = {

@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from bench.core.files import atomic_write_text
+from bench.report.markdown import markdown_table
 from bench.report.table_model import AblationTable
 
 COMPARED_GROUPS = ("in_domain", "perturbed")
@@ -141,8 +142,6 @@ def replication_frame(rep: Replication) -> pd.DataFrame:
 
 def write_replication(rep: Replication, out_dir: Path) -> list[Path]:
     """OUT/ablation_replication.md (summary, legend, every compared Δ) and .csv (the cells)."""
-    from bench.report.output import markdown_table
-
     out_dir.mkdir(parents=True, exist_ok=True)
     md, csv = out_dir / "ablation_replication.md", out_dir / "ablation_replication.csv"
     frame = replication_frame(rep)
