@@ -82,8 +82,7 @@ def encode(
             f"{source}: proprio has shape {proprio.shape[1:]}, the checkpoint {policy.path} "
             f"expects {policy.proprio_mean.shape}"
         )
-    frames = torch.from_numpy(np.stack([third_person, wrist], axis=1))
-    normed = torch.from_numpy(((proprio - policy.proprio_mean) / policy.proprio_std).astype("f4"))
+    frames, normed = _model_inputs(policy, third_person, wrist, proprio)
     if not hasattr(policy.model, "interface"):
         return _image_features(policy, frames, normed, instructions)
     out = []
@@ -135,18 +134,30 @@ def predict_chunks(
     observations (as `encode` takes them), sample i denoised from the noise of seed
     `noise_seeds[i]`: observations given the same seed differ in their chunks only through what
     the policy sees."""
-    frames = torch.from_numpy(np.stack([third_person, wrist], axis=1))
-    normed = torch.from_numpy(((proprio - policy.proprio_mean) / policy.proprio_std).astype("f4"))
+    frames, normed = _model_inputs(policy, third_person, wrist, proprio)
+    cfg = policy.model.cfg
+    noise = torch.stack([
+        torch.randn((cfg.chunk, cfg.action_dim), generator=torch.Generator().manual_seed(int(s)))
+        for s in noise_seeds
+    ])  # fmt: skip
     out = []
-    for i, seed in enumerate(noise_seeds):
+    for start in range(0, len(frames), BATCH):
+        end = start + BATCH
         chunk = policy.model.predict_chunk(
-            frames[i : i + 1],
-            normed[i : i + 1],
-            [instructions[i]],
-            generator=torch.Generator().manual_seed(int(seed)),
-        )
+            frames[start:end], normed[start:end], list(instructions[start:end]),
+            noise=noise[start:end],
+        )  # fmt: skip
         out.append(chunk.float().cpu().numpy())
     return np.concatenate(out)
+
+
+def _model_inputs(
+    policy: CheckpointPolicy, third_person: np.ndarray, wrist: np.ndarray, proprio: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Frames uint8 [n, 2, H, W, 3] and proprio normalised with the checkpoint's statistics."""
+    frames = torch.from_numpy(np.stack([third_person, wrist], axis=1))
+    normed = torch.from_numpy(((proprio - policy.proprio_mean) / policy.proprio_std).astype("f4"))
+    return frames, normed
 
 
 def state_rms(states: np.ndarray) -> float:

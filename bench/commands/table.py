@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from bench.report.replication import Replication
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -72,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if rep.holds else 1
 
 
-def replication_lines(rep) -> list[str]:  # noqa: ANN001 (a Replication)
+def replication_lines(rep: Replication) -> list[str]:
     """The verdict and the failing cells, for the terminal."""
     lines = [rep.summary()]
     for _, cell in rep.failures.iterrows():
