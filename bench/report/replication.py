@@ -59,10 +59,9 @@ class Replication:
             f"seeds {_seeds(self.seeds_b)}, {both} in both"
         )
         if self.holds:
-            return (
-                head
-                + "; holds (no Δ starred in opposite directions, every starred Δ has "
-                + ("the same sign in the other seed set)")
+            return head + (
+                "; holds (no Δ starred in opposite directions, every starred Δ has the same sign "
+                "in the other seed set)"
             )
         return head + f"; FAILS in {len(self.failures)} cell(s)"
 

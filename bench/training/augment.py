@@ -53,6 +53,9 @@ def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator) -> 
     return out
 
 
+GREY_WEIGHTS = torch.tensor([0.299, 0.587, 0.114])  # ITU-R 601 luma
+
+
 def color_jitter(frames: torch.Tensor, strength: float, generator: torch.Generator) -> torch.Tensor:
     """frames: uint8 [B, T, V, H, W, C] -> the same shape, each (window, view) recoloured.
 
@@ -72,10 +75,9 @@ def color_jitter(frames: torch.Tensor, strength: float, generator: torch.Generat
     brightness, contrast, saturation = draw(), draw(), draw()
     gain = draw(channels, spread=strength / 2)
     x = frames.float() * brightness
-    grey_weights = torch.tensor([0.299, 0.587, 0.114])[:channels] if channels == 3 else None
     mean = x.mean(dim=(1, 3, 4, 5), keepdim=True)
     x = (x - mean) * contrast + mean
-    grey = (x * grey_weights).sum(-1, keepdim=True) if grey_weights is not None else x
+    grey = (x * GREY_WEIGHTS).sum(-1, keepdim=True)  # RGB frames
     x = (x - grey) * saturation + grey
     x = x * gain
     return x.round_().clamp_(0, 255).to(torch.uint8)
