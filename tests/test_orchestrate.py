@@ -205,6 +205,25 @@ def test_run_then_rerun_is_cached_and_a_change_reruns_only_its_jobs(tmp_path: Pa
     ]  # fmt: skip
 
 
+def test_one_slot_evaluates_each_checkpoint_before_training_the_next_seed_by_seed(
+    tmp_path: Path,
+) -> None:
+    """A grid stopped part-way keeps what it finished: every checkpoint is evaluated as soon as
+    it exists, and every row's seed 0 is trained before any row's seed 1."""
+    text = GRID.replace("seeds: [0]", "seeds: [0, 1]")
+    text = text.replace("    - {{name: states_64, num_state_tokens: 64}}\n", "")
+    grid = write_grid(tmp_path, text)
+    summary = run(args(tmp_path, grid, jobs=1), backend=backend(tmp_path), out=io.StringIO())
+    assert set(summary.states.values()) == {"done"}
+    order = starts(read_log(tmp_path / "exec.log"))
+    assert order[:3] == ["collect", "teacher/jepa-mini", "cache/jepa-mini"]
+    assert order[3] == "eval/oracle"  # ready from the start, before any training
+    trains = [slot for slot in order if slot.startswith("train/")]
+    assert [slot.rsplit("/", 1)[1] for slot in trains] == ["s0"] * 3 + ["s1"] * 3
+    for train in trains:  # the evaluation of a checkpoint follows its training at once
+        assert order[order.index(train) + 1] == train.replace("train/", "eval/")
+
+
 def test_unneeded_upstream_jobs_are_not_rerun(tmp_path: Path) -> None:
     """Demos deleted after training: the cached checkpoints need no new collection."""
     grid = write_grid(tmp_path)

@@ -264,6 +264,21 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 # Scheduling.
 
 
+# Which ready job takes a free slot first. Upstream kinds first (a teacher unblocks many
+# trainings); then evaluations, so a finished checkpoint's episodes reach the store before more
+# training starts; trainings seed by seed, so a grid stopped part-way leaves whole seed sets
+# (every row's seed 0) rather than every seed of the first rows. Ties keep the plan order.
+LAUNCH_ORDER = ("collect", "teacher", "cache", "eval", "train")
+assert sorted(LAUNCH_ORDER) == sorted(KINDS), "LAUNCH_ORDER ranks every job kind once"
+
+
+def launch_rank(job: Job) -> tuple[int, int]:
+    """Sort key of a job among the ready ones: its kind's place in LAUNCH_ORDER, then for a
+    training its seed."""
+    seed = job.params.get("switches", {}).get("seed", 0) if job.kind == "train" else 0
+    return LAUNCH_ORDER.index(job.kind), int(seed)
+
+
 class Scheduler:
     """Starts ready jobs as slots free up and records each as it finishes."""
 
@@ -279,9 +294,7 @@ class Scheduler:
                 verdict.action, "queued"
             )
         self.started: dict[str, float] = {}
-        # Upstream kinds first (a teacher unblocks many trainings), then in plan order.
-        rank = {kind: i for i, kind in enumerate(KINDS)}
-        self.ready_order = sorted(graph.jobs.items(), key=lambda kv: rank[kv[1].kind])
+        self.ready_order = sorted(graph.jobs.items(), key=lambda kv: launch_rank(kv[1]))
 
     def run(self) -> None:
         self.view.start(self.states)
