@@ -50,8 +50,13 @@ def grid_results(tmp_path: Path) -> Path:
         {"name": "blind", "seed": 0, "state": "done", "run_id": ids["blind", 0]},
         {"name": "blind", "seed": 1, "state": "interrupted", "run_id": None},
     ]
-    manifest = {"grid": str(suite.parent / "ablations" / "g.yaml"), "profile": "mini",
-                "suite": str(suite), "written_at": "2026-12-17T10:00:00", "rows": rows}
+    manifest = {
+        "grid": str(suite.parent / "ablations" / "g.yaml"),
+        "profile": "mini",
+        "suite": str(suite),
+        "written_at": "2026-12-17T10:00:00",
+        "rows": rows,
+    }
     (results / "grid.json").write_text(json.dumps(manifest))
     (results / "jobs").mkdir()
     (results / "jobs" / "k1.json").write_text(json.dumps({
@@ -68,11 +73,18 @@ def test_publish_copies_episodes_and_says_where_they_came_from(tmp_path: Path) -
     assert (published.runs, published.episodes) == (3, 90)
     assert (published.evaluations_done, published.evaluations_planned) == (3, 4)
     assert sorted(p.name for p in out.iterdir()) == [
-        "PROVENANCE.md", "grid.json", "provenance.json", "store.sqlite"
+        "PROVENANCE.md",
+        "grid.json",
+        "provenance.json",
+        "store.sqlite",
     ]  # fmt: skip: one store file, no -wal or -shm beside it
     con = sqlite3.connect(out / "store.sqlite")
-    paths = dict(con.execute("SELECT name || seed_of, suite_path FROM (SELECT name, suite_path, "
-                             "json_extract(config_json, '$.seed') AS seed_of FROM runs)"))
+    paths = dict(
+        con.execute(
+            "SELECT name || seed_of, suite_path FROM (SELECT name, suite_path, "
+            "json_extract(config_json, '$.seed') AS seed_of FROM runs)"
+        )
+    )
     policies = {p for (p,) in con.execute("SELECT policy FROM runs")}
     assert con.execute("PRAGMA journal_mode").fetchone() == ("delete",)
     con.close()

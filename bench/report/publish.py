@@ -253,7 +253,8 @@ def provenance_markdown(p: dict[str, Any]) -> str:
     libs = ", ".join(f"{k} {v}" for k, v in m["libraries"].items())
     commits = sorted({run["commit"] for run in p["runs"] if run["commit"]})
     lines = [
-        "# Provenance", "",
+        "# Provenance",
+        "",
         f"- **Command:** `{p['command']}`",
         f"- **Grid / profile / suite:** `{p['grid']}` / `{p['profile']}` / `{p['suite']}`",
         f"- **Commits of the runs:** {', '.join(f'`{c}`' for c in commits) or 'unknown'}",
