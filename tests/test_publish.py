@@ -42,6 +42,9 @@ def grid_results(tmp_path: Path) -> Path:
     checkpoint = tmp_path / "machine" / "runs" / "train" / "default_s0-0123"
     con = sqlite3.connect(results / "store.sqlite")
     con.execute("UPDATE runs SET policy = ? WHERE run_id = ?", (str(checkpoint), ids["default", 0]))
+    con.execute(
+        "UPDATE runs SET policy = 'ws://10.0.0.2:8000' WHERE run_id = ?", (ids["blind", 0],)
+    )
     con.commit()
     con.close()
     rows = [
@@ -89,7 +92,7 @@ def test_publish_copies_episodes_and_says_where_they_came_from(tmp_path: Path) -
     assert con.execute("PRAGMA journal_mode").fetchone() == ("delete",)
     con.close()
     assert set(paths.values()) == {"suites/two.yaml"}
-    assert policies == {"runs/train/default_s0-0123", "expert"}
+    assert policies == {"runs/train/default_s0-0123", "expert", "ws://10.0.0.2:8000"}
     for name in ("grid.json", "provenance.json", "PROVENANCE.md"):
         assert str(tmp_path) not in (out / name).read_text(), name
     prov = json.loads((out / "provenance.json").read_text())

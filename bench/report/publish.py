@@ -78,7 +78,7 @@ def snapshot_store(source: Path, target: Path) -> None:
         dst.execute("PRAGMA journal_mode=DELETE")
         rows = dst.execute("SELECT run_id, suite_path, policy FROM runs").fetchall()
         for run_id, suite_path, policy in rows:
-            policy = portable(policy) if policy and os.sep in policy else policy
+            policy = portable(policy) if policy and os.path.isabs(policy) else policy  # a path
             dst.execute("UPDATE runs SET suite_path = ?, policy = ? WHERE run_id = ?",
                         (portable(suite_path), policy, run_id))  # fmt: skip
         dst.commit()
