@@ -89,7 +89,7 @@ def test_publish_copies_episodes_and_says_where_they_came_from(tmp_path: Path) -
         )
     )
     policies = {p for (p,) in con.execute("SELECT policy FROM runs")}
-    assert con.execute("PRAGMA journal_mode").fetchone() == ("delete",)
+    assert con.execute("PRAGMA journal_mode").fetchone() == ("wal",)  # as the store opens it
     con.close()
     assert set(paths.values()) == {"suites/two.yaml"}
     assert policies == {"runs/train/default_s0-0123", "expert", "ws://10.0.0.2:8000"}
@@ -118,6 +118,10 @@ def test_the_published_folder_gives_the_same_table(tmp_path: Path) -> None:
     assert cli_main(["table", "--results", str(out)]) == 0
     source = (tmp_path / "from_source" / "ablation_table.md").read_text()
     assert (out / "ablation_table.md").read_text() == source
+    snapshot = (out / "store.sqlite").read_bytes()
+    assert cli_main(["table", "--results", str(out)]) == 0
+    assert (out / "store.sqlite").read_bytes() == snapshot  # reading leaves a committed copy as is
+    assert not list(out.glob("store.sqlite-*"))  # no write-ahead log or shared memory left
     assert "default" in source and "blind" in source
 
 

@@ -260,7 +260,10 @@ def make_table(
     """build_table + write_table over the store in results_dir (the `table` command); out_dir
     defaults to results_dir; `seeds` keeps those training seeds only."""
     store = Store(results_dir, create=False)
-    table = build_table(store, suite_hash=suite_hash, seeds=seeds)
+    try:
+        table = build_table(store, suite_hash=suite_hash, seeds=seeds)
+    finally:
+        store.close()  # the last connection checkpoints the WAL: no -wal / -shm left beside it
     written = write_table(table, out_dir if out_dir is not None else results_dir, reference)
     return TableReport(table, written, reference)
 

@@ -3,9 +3,9 @@ page saying where they came from, in one folder that `table --results FOLDER` re
 clone without training anything.
 
 What is copied: the store (a consistent snapshot through SQLite's backup API, so a grid may still
-be writing to the source, in rollback-journal mode so the folder is one file and no -wal/-shm
-side files) and the grid's manifest (grid.json). Checkpoints, demonstrations and logs are not:
-they are large and a table never reads them. Paths of the machine that ran the grid are rewritten
+be writing to the source; one file, its write-ahead log checkpointed into it on close) and the
+grid's manifest (grid.json). Checkpoints, demonstrations and logs are not: they are large and a
+table never reads them. Paths of the machine that ran the grid are rewritten
 relative to the checkout (`suites/...`) and to the grid's work folder (`runs/...`), which is
 where the same `perturbation-suite run` command puts them by default.
 
@@ -75,7 +75,9 @@ def snapshot_store(source: Path, target: Path) -> None:
     dst = sqlite3.connect(partial)
     try:
         src.backup(dst)
-        dst.execute("PRAGMA journal_mode=DELETE")
+        # WAL, as the store sets on every open: a later reader (`table`) then leaves the file's
+        # bytes as they are, so a committed copy stays unmodified in its checkout.
+        dst.execute("PRAGMA journal_mode=WAL")
         rows = dst.execute("SELECT run_id, suite_path, policy FROM runs").fetchall()
         for run_id, suite_path, policy in rows:
             policy = portable(policy) if policy and os.path.isabs(policy) else policy  # a path
@@ -91,7 +93,9 @@ def snapshot_store(source: Path, target: Path) -> None:
 def run_summaries(store: Path) -> list[dict[str, Any]]:
     """One entry per run of the (published) store: name, seed, commit, status, and its valid
     episodes in-domain, perturbed and on the clean arm, with errors apart."""
-    con = sqlite3.connect(f"file:{store}?mode=ro", uri=True)
+    # Not `mode=ro`: a read-only connection to a WAL database leaves its -wal and -shm files
+    # behind, and this folder is meant to hold one file. This connection only reads.
+    con = sqlite3.connect(store)
     try:
         runs = con.execute(
             "SELECT run_id, name, config_json, code_version, status, created_at, updated_at "
