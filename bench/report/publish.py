@@ -127,12 +127,14 @@ def run_summaries(store: Path) -> list[dict[str, Any]]:
 def job_times(*ledgers: Path) -> list[dict[str, Any]]:
     """Every recorded job of the given ledger folders (a grid's work and results `jobs/`), in
     the order they started: label, kind, start, finish and wall time."""
+    from bench.orchestrate.jobs import Ledger
+
     jobs = []
-    for ledger in ledgers:
-        for path in sorted(ledger.glob("*.json")) if ledger.is_dir() else []:
-            try:
-                record = json.loads(path.read_text())
-            except (OSError, ValueError):
+    for folder in ledgers:
+        ledger = Ledger(folder)
+        for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+            record = ledger.get(path.stem)
+            if record is None:
                 continue  # a torn record: the grid treats it as not recorded, and so do we
             jobs.append({
                 "label": record.get("label"), "kind": record.get("kind"),
