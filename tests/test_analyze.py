@@ -1,8 +1,8 @@
 """`analyze`: the state analyses on a tiny policy trained here on the quick dataset.
 
 Rollouts run on a copy of the quick suite cut to PushCube with a 16-step limit, two in-domain
-scenes and the light, background and noise categories (one variant each); the noise intervention
-uses doses 0 and 1 only, to keep the closed-loop episodes few.
+scenes and the camera, language, light, background and noise categories (one variant each); the
+noise intervention uses doses 0 and 1 only, to keep the closed-loop episodes few.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def small_suite(tmp_path_factory) -> Path:
     raw = yaml.safe_load((ROOT / "suites" / "quick.yaml").read_text())
     raw["tasks"] = {TASK: {**raw["tasks"][TASK], "max_episode_steps": LIMIT}}
     raw["in_domain"]["episodes"] = 2
-    kept = ("camera", "light", "background", "noise")
+    kept = ("camera", "language", "light", "background", "noise")
     raw["categories"] = {k: raw["categories"][k] for k in kept}
     path = tmp_path_factory.mktemp("suite") / "small.yaml"
     path.write_text(yaml.safe_dump(raw))
@@ -201,11 +201,14 @@ def test_full_analysis_values_and_files(full_run) -> None:
 
     inv = _value(df, analysis="invariance", metric="normalised_distance")
     assert (inv["value"] >= 0).all() and np.isfinite(inv["value"]).all()
-    assert set(inv["category"]) == {"clean", "camera", "light", "background", "noise"}
+    assert set(inv["category"]) == {"clean", "camera", "language", "light", "background", "noise"}
     assert len(_value(inv, category="noise")) == 6  # 5 corruptions at severity 3, and the mean
     rerender = _value(inv, category="clean", condition="rerender")["value"].item()
     assert rerender < 0.05  # restoring the saved state reproduces the clean state
     assert _value(inv, category="light", condition="L3")["value"].item() > rerender
+    # A rewritten instruction on the same images moves the state through the text alone.
+    language = _value(inv, category="language", condition="L3")
+    assert language["n"].item() == 2 and language["value"].item() > rerender
     assert _value(df, metric="between_scene_distance")["value"].item() > 0
     # The chunk of every view of a scene is denoised from the same noise: a restored state
     # gives the clean chunk back, and different scenes give different chunks.
@@ -224,8 +227,10 @@ def test_full_analysis_values_and_files(full_run) -> None:
     rates = _value(df, analysis="noise", metric="success_rate")
     assert rates["value"].between(0, 1).all()
     overall = _value(rates, category="all")
-    assert list(overall["condition"]) == ["dose 0", "dose 1"] and (overall["n"] == 5).all()
-    assert set(rates["category"]) == {"all", "in_domain", "camera", "light", "background", "noise"}
+    assert list(overall["condition"]) == ["dose 0", "dose 1"] and (overall["n"] == 6).all()
+    assert set(rates["category"]) == {
+        "all", "in_domain", "camera", "language", "light", "background", "noise"
+    }  # fmt: skip
     assert _value(df, metric="drop_points", category="all")["value"].between(-100, 100).all()
     assert _value(df, metric="state_rms")["value"].item() > 0
 
@@ -243,7 +248,7 @@ def test_dose_zero_reproduces_the_plain_policy_closed_loop(full_run, policy_dir,
     _, out = full_run
     episodes = pd.read_csv(out / "state_noise_episodes.csv")
     dose0 = episodes[episodes["dose"] == 0.0]
-    assert len(dose0) == 5 and dose0["error"].isna().all()
+    assert len(dose0) == 6 and dose0["error"].isna().all()
     plain = CheckpointPolicy(policy_dir)
     for rec in dose0.itertuples():
         variant = pool.suite.variant(rec.variant_id)

@@ -12,8 +12,15 @@ checkpoint, and states like those of the demonstrations), then the simulator sta
   scene with the perturbation, then `set_state_dict(saved)` puts the robot and objects back (a
   camera level moves the viewpoint, so it changes geometry as well as looks; the other two
   change looks only);
+- under each language level of the suite: the clean rendering read with the level's rewritten
+  instruction (a synonym, a reordering, a verbose or terse paraphrase of the same task), so only
+  the words change;
 - clean again after a rebuild (`clean / rerender`): checks that restoring the state reproduces
   the clean state (normalised distance about 0).
+
+The robot and layout categories are not looked at here: they change the simulator state itself
+(the arm's start, the objects' places), so the right action changes with them and a moved state
+is no failure of invariance.
 
 Distance: the cosine distance between the flattened clean and perturbed states, divided by the
 mean cosine distance between the clean states of different scenes of the same task (1.0: the
@@ -53,7 +60,7 @@ from bench.store import DB_NAME, Store
 from bench.suite import NOISE_KINDS, Suite, Variant, stable_seed
 
 RERENDERED = ("camera", *APPEARANCE_CATEGORIES)  # rebuilt scene, restored simulator state
-CATEGORIES = ("noise", *RERENDERED)
+CATEGORIES = ("noise", "language", *RERENDERED)
 DEFAULT_SEVERITY = 3
 
 
@@ -63,7 +70,7 @@ class View:
 
     scene: int  # index of the scene in the analysis
     task: str
-    category: str  # "clean", "noise", "light" or "background"
+    category: str  # "clean", "noise", "language", "camera", "light" or "background"
     condition: str  # e.g. "L3", "fog s3", "" (clean) or "rerender"
     images: dict[str, np.ndarray]
     proprio: np.ndarray
@@ -115,10 +122,11 @@ def render_scene(
     warm_up(env, scene, warmup)
     saved = env.base.get_state_dict()
 
-    def view(category: str, condition: str, images: dict[str, np.ndarray]) -> View:
-        return View(
-            index, scene.task, category, condition, images, env.proprio(), scene.instruction
-        )
+    def view(
+        category: str, condition: str, images: dict[str, np.ndarray], instruction: str = ""
+    ) -> View:
+        text = instruction or scene.instruction
+        return View(index, scene.task, category, condition, images, env.proprio(), text)
 
     clean = env.render()
     views = [view("clean", "", clean)]
@@ -127,6 +135,8 @@ def render_scene(
             seed = stable_seed(suite.seed, f"{scene.id}/{kind}/{severity}")
             image = corrupt(clean["third_person"], kind, severity, seed)
             views.append(view("noise", f"{kind} s{severity}", {**clean, "third_person": image}))
+    for level, variant in level_variants(suite, scene.task, "language", index):
+        views.append(view("language", f"L{level}", clean, variant.instruction))
     for category in RERENDERED:
         for level, variant in level_variants(suite, scene.task, category, index):
             env.reset(variant)
