@@ -319,3 +319,42 @@ def test_conv_bc_state_is_its_image_features_and_chunks_follow_the_noise_seed(
     assert chunks.shape[0] == n and np.isfinite(chunks).all()
     with pytest.raises(UserError, match="no state interface"), StateTap(policy.model):
         pass
+
+
+def test_blind_control_in_invariance_is_moved_by_words_only(
+    quick_dataset, small_suite, pool, tmp_path
+) -> None:
+    """The blind control has no state; its chunk distances are the control of the analysis:
+    re-rendered and corrupted images leave its chunk exactly as it was, a rewritten instruction
+    moves it. The analyses that read a state refuse it before any work."""
+    from bench.analysis.invariance import invariance_rows
+    from bench.core.errors import UserError
+
+    cfg = resolve_config("quick", {"steps": 5, "batch_size": 8, "architecture": "conv_bc",
+                                   "teacher": "none", "blind": True})  # fmt: skip
+    blind_dir = train(cfg, quick_dataset, tmp_path / "blind", progress=False)
+    suite = load_suite(small_suite)
+    rows = pd.DataFrame(
+        invariance_rows({"blind": CheckpointPolicy(blind_dir)}, suite, pool, 2, 4, None, _silent)
+    )
+    state = _value(rows, metric="between_scene_distance")
+    assert math.isnan(state["value"].item()) and "no state" in state["note"].item()
+    assert not (rows["metric"] == "normalised_distance").any()
+    chunk = _value(rows, metric="normalised_chunk_distance", condition="mean").set_index("category")
+    assert chunk.loc["noise", "value"] == 0.0  # the same proprio, other pixels
+    for category in ("camera", "light", "background"):  # a rebuilt scene, its state restored
+        assert chunk.loc[category, "value"] < 1e-4, category
+    assert chunk.loc["language", "value"] > 0.0
+    args = AnalyzeArgs(
+        policies=[blind_dir], data=quick_dataset, suite=small_suite, out=tmp_path / "out",
+        analyses=("neighbours",), pool=pool, echo=_silent,
+    )  # fmt: skip
+    with pytest.raises(
+        UserError, match="blind control reads no images.*`--analyses invariance` only"
+    ):
+        analyze(args)
+    assert not (tmp_path / "out").exists()
+
+
+def _silent(_line: str) -> None:
+    pass

@@ -101,6 +101,13 @@ def analyze(args: AnalyzeArgs) -> pd.DataFrame:
     if suite is not None and "invariance" in args.analyses:
         scene_variants(suite, args.scenes)
     policies = {Path(p).name: CheckpointPolicy(p) for p in args.policies}
+    stateful = {"neighbours", "noise"} & set(args.analyses)
+    blind = [str(p.path) for p in policies.values() if p.cfg.blind]
+    if stateful and blind:  # refused before any rendering: these analyses read the state
+        raise UserError(
+            f"--policies: {', '.join(blind)}: the blind control reads no images and has no "
+            f"state for {', '.join(sorted(stateful))}; give it to `--analyses invariance` only"
+        )
     header = [f"- policies: {', '.join(f'`{n}` ({p.path})' for n, p in policies.items())}"]
     rows: list[dict] = []
     rms: dict[str, float] = {}

@@ -32,6 +32,9 @@ chunks of different scenes of the task. Every view of a scene is denoised from t
 while the chunk stays is a perturbation the action expert ignores; a chunk that moves as far as
 another scene's is one that changes what the robot does.
 
+The blind control has no state; its chunk distances are the analysis's control: only the
+language levels can move them, since it reads proprio and the instruction alone.
+
 Success change: per category, perturbed-arm minus clean-arm success (points) over the variants
 whose both arms are stored, in the evaluations of the same checkpoint on the same suite; empty
 (with a note) when the results store holds none.
@@ -62,6 +65,7 @@ from bench.suite import NOISE_KINDS, Suite, Variant, stable_seed
 RERENDERED = ("camera", *APPEARANCE_CATEGORIES)  # rebuilt scene, restored simulator state
 CATEGORIES = ("noise", "language", *RERENDERED)
 DEFAULT_SEVERITY = 3
+BLIND_NOTE = "the blind control reads no images: no state, only its chunk (a control)"
 
 
 @dataclass
@@ -238,8 +242,13 @@ def invariance_rows(
     instructions = [v.instruction for v in views]
     rows = []
     for name, policy in policies.items():
-        states = encode(policy, third, wrist, proprio, instructions, f"suite {suite.path}")
-        rows += distance_rows(name, views, states)
+        if policy.cfg.blind:  # no state; its chunk is the control: images cannot move it
+            rows.append(
+                row("invariance", name, STATE_METRICS[1], np.nan, 0, "clean", note=BLIND_NOTE)
+            )
+        else:
+            states = encode(policy, third, wrist, proprio, instructions, f"suite {suite.path}")
+            rows += distance_rows(name, views, states)
         scenes = [v.scene for v in views]
         chunks = predict_chunks(policy, third, wrist, proprio, instructions, scenes)
         rows += distance_rows(name, views, chunks, CHUNK_METRICS)
