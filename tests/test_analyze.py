@@ -163,6 +163,29 @@ def test_neighbour_scores_and_random_baselines(policy, samples) -> None:
     assert state_rms(states) > 0
 
 
+def test_video_features_are_what_the_interface_reads(policy, samples) -> None:
+    """`encode_with_video` returns Z_t and the video expert's H_t of the same observations, and
+    H_t is the video expert's own output at the feature layer, computed here without the hook."""
+    import torch
+
+    from bench.analysis.states import encode_with_video
+    from models.tokenizer import to_unit_range
+
+    n = 5
+    views = (samples.third_person[:n], samples.wrist[:n], samples.proprio[:n])
+    states, video = encode_with_video(policy, *views, samples.instructions[:n])
+    assert np.allclose(states, encode(policy, *views, samples.instructions[:n]), atol=1e-6)
+    model = policy.model
+    image = to_unit_range(torch.from_numpy(np.stack(views[:2], axis=1)))
+    with torch.no_grad():
+        text = model.embed_text(list(samples.instructions[:n]))
+        h = model.video.encode_current(
+            model.tokenizer.tokenize(image), text, model.cfg.feature_layer, image
+        )
+    assert video is not None and video.shape == tuple(h.shape) == (n, 128, model.cfg.width)
+    assert np.allclose(video, h.numpy(), atol=1e-5)
+
+
 def test_state_noise_policy_dose_zero_is_the_plain_policy(policy, samples) -> None:
     obs = Observation(
         images={"third_person": samples.third_person[5], "wrist": samples.wrist[5]},
@@ -216,6 +239,12 @@ def test_full_analysis_values_and_files(full_run) -> None:
     assert set(chunk["category"]) == set(inv["category"]) and (chunk["value"] >= 0).all()
     assert _value(chunk, category="clean", condition="rerender")["value"].item() < 0.05
     assert _value(df, metric="between_scene_chunk_distance")["value"].item() > 0
+    # H_t, the interface's input, is read on the same views: restored state, restored H_t.
+    video = _value(df, analysis="invariance", metric="normalised_video_distance")
+    assert set(video["category"]) == set(inv["category"]) and (video["value"] >= 0).all()
+    assert _value(video, category="clean", condition="rerender")["value"].item() < 0.05
+    assert _value(video, category="light", condition="L3")["value"].item() > 0.05
+    assert _value(df, metric="between_scene_video_distance")["value"].item() > 0
     change = _value(df, metric="success_change_points").set_index("category")
     assert change.loc["light", "value"] == -100.0 and change.loc["light", "n"] == 1
     assert change.loc["noise", "value"] == 0.0

@@ -32,6 +32,11 @@ chunks of different scenes of the task. Every view of a scene is denoised from t
 while the chunk stays is a perturbation the action expert ignores; a chunk that moves as far as
 another scene's is one that changes what the robot does.
 
+For a model with an interface (ARPS, jepa_dense, fast_wam) the same distance is also taken of
+the interface's input, the video expert's hidden states H_t of the current tokens at the feature
+layer (`normalised_video_distance`): set beside Z_t's, it tells whether a perturbation moves the
+video features already or whether the state predictor amplifies the move.
+
 The blind control has no state; its chunk distances are the analysis's control: only the
 language levels can move them, since it reads proprio and the instruction alone.
 
@@ -51,7 +56,7 @@ import numpy as np
 import pandas as pd
 
 from bench.analysis.output import row
-from bench.analysis.states import encode, predict_chunks
+from bench.analysis.states import encode_with_video, predict_chunks
 from bench.core.errors import UserError
 from bench.core.vocabulary import APPEARANCE_CATEGORIES
 from bench.policies.checkpoint import CheckpointPolicy
@@ -178,6 +183,7 @@ def rms_distance(a: np.ndarray, b: np.ndarray) -> float:
 # (distance, normaliser metric, normalised metric) of what a view is mapped to.
 STATE_METRICS = (cosine_distance, "between_scene_distance", "normalised_distance")
 CHUNK_METRICS = (rms_distance, "between_scene_chunk_distance", "normalised_chunk_distance")
+VIDEO_METRICS = (cosine_distance, "between_scene_video_distance", "normalised_video_distance")
 
 
 def distance_rows(
@@ -247,8 +253,11 @@ def invariance_rows(
                 row("invariance", name, STATE_METRICS[1], np.nan, 0, "clean", note=BLIND_NOTE)
             )
         else:
-            states = encode(policy, third, wrist, proprio, instructions, f"suite {suite.path}")
+            source = f"suite {suite.path}"
+            states, video = encode_with_video(policy, third, wrist, proprio, instructions, source)
             rows += distance_rows(name, views, states)
+            if video is not None:  # H_t before the state predictor: is a move the bottleneck's?
+                rows += distance_rows(name, views, video, VIDEO_METRICS)
         scenes = [v.scene for v in views]
         chunks = predict_chunks(policy, third, wrist, proprio, instructions, scenes)
         rows += distance_rows(name, views, chunks, CHUNK_METRICS)

@@ -30,6 +30,10 @@ TITLES = {
     "RMS difference / between-scene difference (same noise)",
     ("invariance", "between_scene_chunk_distance"): "Invariance: mean RMS difference between the "
     "chunks of different scenes",
+    ("invariance", "normalised_video_distance"): "Invariance: clean-vs-perturbed distance of the "
+    "video expert's H_t (the interface's input) / between-scene distance",
+    ("invariance", "between_scene_video_distance"): "Invariance: mean cosine distance between the "
+    "H_t of different scenes",
     ("invariance", "success_change_points"): "Invariance: stored success change, perturbed - "
     "clean arm (points)",
     ("noise", "state_rms"): "State noise: state RMS (noise scale of dose 1)",
@@ -109,10 +113,12 @@ def plot_neighbours(df: pd.DataFrame, path: Path) -> Path:
 
 def plot_invariance(df: pd.DataFrame, path: Path) -> Path:
     """Grouped bars per level / corruption, one bar per policy: the normalised state distance,
-    and below it the normalised action-chunk distance when the table has it."""
+    and below it those of the video expert's H_t and of the action chunk when the table has
+    them."""
     inv = df[(df["analysis"] == "invariance") & (df["condition"] != "mean")]
     panels = [(m, y) for m, y in (
         ("normalised_distance", "state distance / between-scene"),
+        ("normalised_video_distance", "H_t distance / between-scene"),
         ("normalised_chunk_distance", "chunk distance / between-scene"),
     ) if (inv["metric"] == m).any()]  # fmt: skip
     labels = list(dict.fromkeys(

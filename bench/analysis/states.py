@@ -3,7 +3,8 @@
 `Interface.forward(h)` returns `(features, per_horizon)`; `features` is what the action expert
 reads: Z_t [B, M, C] for ARPS, the dense features [B, 128, C] for jepa_dense / fast_wam. A hook
 sees exactly what inference feeds the action expert, for every interface, without changing the
-model's code.
+model's code. It also keeps the interface's input, the video expert's hidden states H_t of the
+current tokens at the feature layer [B, 128, width]: the features before the state predictor.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class StateTap:
     def __init__(self, model: torch.nn.Module, perturb: Perturb | None = None) -> None:
         self.model, self.perturb = model, perturb
         self.last: torch.Tensor | None = None
+        self.last_input: torch.Tensor | None = None  # H_t, what the interface read
         self._handle: Any = None
 
     def __enter__(self) -> StateTap:
@@ -48,6 +50,7 @@ class StateTap:
 
     def _hook(self, module: torch.nn.Module, args: Any, output: Any) -> Any:
         features, per_horizon = output
+        self.last_input = args[0].detach()
         if self.perturb is not None:
             features = self.perturb(features)
         self.last = features.detach()
@@ -70,6 +73,48 @@ def encode(
         instructions: n strings.
         source: where the observations come from, for error messages.
     """
+    return encode_with_video(policy, third_person, wrist, proprio, instructions, source)[0]
+
+
+def encode_with_video(
+    policy: CheckpointPolicy,
+    third_person: np.ndarray,
+    wrist: np.ndarray,
+    proprio: np.ndarray,
+    instructions: Sequence[str],
+    source: str = "observations",
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """`encode`'s states and, for a model with an interface, the video expert's H_t that the
+    interface read, float32 [n, 128, width] (None for the plain conv BC)."""
+    _check_inputs(policy, third_person, wrist, proprio, source)
+    frames, normed = _model_inputs(policy, third_person, wrist, proprio)
+    if not hasattr(policy.model, "interface"):
+        return _image_features(policy, frames, normed, instructions), None
+    out, video = [], []
+    with StateTap(policy.model) as tap:
+        for start in range(0, len(frames), BATCH):
+            end = start + BATCH
+            # The flow-matching noise only shapes the actions; Z_t does not depend on it.
+            policy.model.predict_chunk(
+                frames[start:end],
+                normed[start:end],
+                list(instructions[start:end]),
+                generator=torch.Generator().manual_seed(0),
+            )
+            assert tap.last is not None and tap.last_input is not None
+            out.append(tap.last.float().cpu().numpy())
+            video.append(tap.last_input.float().cpu().numpy())
+    return np.concatenate(out), np.concatenate(video)
+
+
+def _check_inputs(
+    policy: CheckpointPolicy,
+    third_person: np.ndarray,
+    wrist: np.ndarray,
+    proprio: np.ndarray,
+    source: str,
+) -> None:
+    """Images at the checkpoint's resolution and proprio of its width, or a clear error."""
     size = (*policy.image_size, 3)
     for view, images in zip(VIEWS, (third_person, wrist), strict=True):
         if images.dtype != np.uint8 or tuple(images.shape[1:]) != size:
@@ -82,23 +127,6 @@ def encode(
             f"{source}: proprio has shape {proprio.shape[1:]}, the checkpoint {policy.path} "
             f"expects {policy.proprio_mean.shape}"
         )
-    frames, normed = _model_inputs(policy, third_person, wrist, proprio)
-    if not hasattr(policy.model, "interface"):
-        return _image_features(policy, frames, normed, instructions)
-    out = []
-    with StateTap(policy.model) as tap:
-        for start in range(0, len(frames), BATCH):
-            end = start + BATCH
-            # The flow-matching noise only shapes the actions; Z_t does not depend on it.
-            policy.model.predict_chunk(
-                frames[start:end],
-                normed[start:end],
-                list(instructions[start:end]),
-                generator=torch.Generator().manual_seed(0),
-            )
-            assert tap.last is not None
-            out.append(tap.last.float().cpu().numpy())
-    return np.concatenate(out)
 
 
 def _image_features(
