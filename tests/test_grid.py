@@ -255,3 +255,37 @@ def test_shipped_mini_robustness_grid_asks_the_robustness_question() -> None:
     assert all(len(c.levels) >= 2 for c in suite.categories.values())
     for task in suite.tasks:
         assert len([v for v in suite.variants() if v.task == task]) >= 70
+
+
+def test_shipped_colour_jitter_grid_changes_only_the_training_of_the_image_rows(
+    tmp_path: Path,
+) -> None:
+    """The colour-jitter grid is the mini robustness grid with `augment_color` in every trained
+    row's training: same suite, seeds, demonstrations, teacher and evaluation, and the image rows
+    only (jitter cannot change the blind control), so its runs are compared with the plain
+    grid's on the same episodes and reuse its demonstrations and teacher."""
+    from test_orchestration_fakes import FakeBackend
+
+    from bench.orchestrate.jobs import Layout, PlanSettings, build_graph
+
+    plain = load_grid(REPO / "suites" / "ablations" / "mini_robustness.yaml")
+    colour = load_grid(REPO / "suites" / "ablations" / "mini_robustness_color.yaml")
+    assert [r.name for r in colour.selected_rows("mini")] == ["default", "fast_wam", "conv_bc"]
+    assert colour.train_overrides("mini") == {"augment_color": 0.5}
+    assert plain.train_overrides("mini") == {}
+    for field in ("suite", "profile", "defaults", "seeds", "demos_per_task", "eval"):
+        assert getattr(colour, field) == getattr(plain, field), field
+    layout = Layout(tmp_path / "runs", tmp_path / "results")
+    backend = FakeBackend(log=str(tmp_path / "exec.log"))
+    slots = [
+        {
+            job.slot: key
+            for key, job in build_graph(
+                PlanSettings(g, "mini", REPO / g.suite, layout), backend
+            ).jobs.items()
+        }
+        for g in (plain, colour)
+    ]
+    shared = {s for s in slots[1] if not s.startswith(("train/", "eval/"))}
+    assert shared and all(slots[1][s] == slots[0][s] for s in shared)
+    assert all(slots[1][s] != slots[0][s] for s in slots[1] if s.startswith("train/"))
