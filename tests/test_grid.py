@@ -241,7 +241,7 @@ def test_shipped_mini_robustness_grid_asks_the_robustness_question() -> None:
 
     grid = load_grid(REPO / "suites" / "ablations" / "mini_robustness.yaml")
     rows = {r.name: r for r in grid.selected_rows("mini")}
-    assert list(rows) == ["default", "fast_wam", "conv_bc", "blind"]
+    assert set(rows) >= {"default", "fast_wam", "conv_bc", "blind"}
     assert rows["default"].config["interface"] == "arps"
     assert rows["fast_wam"].config["interface"] == "fast_wam"
     assert rows["blind"].config["blind"] is True
@@ -257,35 +257,38 @@ def test_shipped_mini_robustness_grid_asks_the_robustness_question() -> None:
         assert len([v for v in suite.variants() if v.task == task]) >= 70
 
 
-def test_shipped_colour_jitter_grid_changes_only_the_training_of_the_image_rows(
+def test_colour_jitter_rows_differ_from_their_plain_twins_in_that_switch_alone(
     tmp_path: Path,
 ) -> None:
-    """The colour-jitter grid is the mini robustness grid with `augment_color` in every trained
-    row's training: same suite, seeds, demonstrations, teacher and evaluation, and the image rows
-    only (jitter cannot change the blind control), so its runs are compared with the plain
-    grid's on the same episodes and reuse its demonstrations and teacher."""
+    """The robustness grid's `augmentation` rows are the three image families trained with colour
+    jitter: the same demonstrations, teacher, seeds and evaluation episodes as their plain twins,
+    and only their training jobs (and so their evaluations) differ."""
     from test_orchestration_fakes import FakeBackend
 
     from bench.orchestrate.jobs import Layout, PlanSettings, build_graph
 
-    plain = load_grid(REPO / "suites" / "ablations" / "mini_robustness.yaml")
-    colour = load_grid(REPO / "suites" / "ablations" / "mini_robustness_color.yaml")
-    assert [r.name for r in colour.selected_rows("mini")] == ["default", "fast_wam", "conv_bc"]
-    assert colour.train_overrides("mini") == {"augment_color": 0.5}
-    assert plain.train_overrides("mini") == {}
-    for field in ("suite", "profile", "defaults", "seeds", "demos_per_task", "eval"):
-        assert getattr(colour, field) == getattr(plain, field), field
+    grid = load_grid(REPO / "suites" / "ablations" / "mini_robustness.yaml")
+    rows = {r.name: r for r in grid.selected_rows("mini")}
+    twins = {"color_jitter": "default", "fast_wam_color": "fast_wam", "conv_bc_color": "conv_bc"}
+    assert set(rows) == set(twins) | set(twins.values()) | {"blind"}
+    for colour, plain in twins.items():
+        assert rows[colour].axis == "augmentation"
+        assert rows[colour].config == {**rows[plain].config, "augment_color": 0.5}
     layout = Layout(tmp_path / "runs", tmp_path / "results")
-    backend = FakeBackend(log=str(tmp_path / "exec.log"))
-    slots = [
-        {
-            job.slot: key
-            for key, job in build_graph(
-                PlanSettings(g, "mini", REPO / g.suite, layout), backend
-            ).jobs.items()
-        }
-        for g in (plain, colour)
-    ]
-    shared = {s for s in slots[1] if not s.startswith(("train/", "eval/"))}
-    assert shared and all(slots[1][s] == slots[0][s] for s in shared)
-    assert all(slots[1][s] != slots[0][s] for s in slots[1] if s.startswith("train/"))
+    graph = build_graph(
+        PlanSettings(grid, "mini", REPO / grid.suite, layout),
+        FakeBackend(log=str(tmp_path / "exec.log")),
+    )
+    jobs = {job.slot: job for job in graph.jobs.values()}
+    for colour, plain in twins.items():
+        for seed in grid.seeds_for("mini"):
+            a, b = jobs[f"train/{colour}/s{seed}"], jobs[f"train/{plain}/s{seed}"]
+            assert a.key != b.key and a.deps == b.deps  # same demonstrations and teacher cache
+            assert a.params["switches"] == {**b.params["switches"], "augment_color": 0.5}
+
+
+def test_a_field_set_by_a_row_and_grid_wide_is_refused(tmp_path: Path) -> None:
+    body = "axes: {aug: [{name: jit, augment_color: 0.5}]}\ntrain: {quick: {augment_color: 0.2}}\n"
+    path = grid_file(tmp_path, body)
+    with pytest.raises(ConfigError, match=r"train\.quick\.augment_color: .*'jit'"):
+        load_grid(path)

@@ -224,6 +224,23 @@ def test_one_slot_evaluates_each_checkpoint_before_training_the_next_seed_by_see
         assert order[order.index(train) + 1] == train.replace("train/", "eval/")
 
 
+def test_a_stopped_training_resumes_before_fresh_ones_of_lower_seeds(tmp_path: Path) -> None:
+    """Rows added to a grid after a stop do not hold back a training left part-way: with one
+    slot, the partial seed-1 training resumes before the new row's seed 0 starts."""
+    grid = write_grid(tmp_path, GRID.replace("seeds: [0]", "seeds: [0, 1]"))
+    first = backend(tmp_path, fail=("eval/default/s1",))  # so the checkpoint is still needed
+    run(args(tmp_path, grid, only=("default",)), backend=first, out=io.StringIO())
+    partial = next((tmp_path / "runs" / "train").glob("default_s1-*"))
+    (partial / "DONE").unlink()
+    (partial / "step").write_text("2")  # as if stopped after step 2
+    (tmp_path / "exec.log").unlink()
+    b = backend(tmp_path)
+    run(args(tmp_path, grid, only=("default", "teacher_none"), jobs=1), backend=b,
+        out=io.StringIO())  # fmt: skip
+    trains = [slot for slot in starts(read_log(tmp_path / "exec.log")) if slot.startswith("train/")]
+    assert trains == ["train/default/s1", "train/teacher_none/s0", "train/teacher_none/s1"]
+
+
 def test_unneeded_upstream_jobs_are_not_rerun(tmp_path: Path) -> None:
     """Demos deleted after training: the cached checkpoints need no new collection."""
     grid = write_grid(tmp_path)

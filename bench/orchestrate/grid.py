@@ -74,6 +74,9 @@ SWITCHES: dict[str, Callable[[Checker, Any, str], Any]] = {
     "architecture": _choice(ARCHITECTURES),
     "blind": lambda c, v, p: c.boolean(v, p),
     "stem": _choice(STEMS),
+    # A training-recipe switch, so that a row can differ from another in its augmentation alone
+    # (e.g. `conv_bc_color`); `bench.training.trainer.TrainConfig.augment_color` documents it.
+    "augment_color": lambda c, v, p: c.number(v, p, lo=0.0),
 }
 
 
@@ -260,6 +263,7 @@ def load_grid(path: str | Path) -> Grid:
         train=_parse_train(c, top.get("train", {}) or {}),
     )
     _check_unique_names(c, grid)
+    _check_train_overrides(c, grid)
     for profile in grid.run_rows:
         grid.selected_rows(profile)  # names checked against the rows
     return grid
@@ -440,6 +444,19 @@ def _parse_eval(c: Checker, raw: Any) -> EvalOptions:
         clean_arm=c.boolean(ev.get("clean_arm", True), "eval.clean_arm"),
         replan=c.integer(ev.get("replan", REPLAN), "eval.replan", 1, CHUNK),
     )
+
+
+def _check_train_overrides(c: Checker, grid: Grid) -> None:
+    """A field set both grid-wide (`train:`) and by a row would be decided silently by one of
+    them; the grid must say it once."""
+    for profile, fields_ in grid.train.items():
+        for row in grid.rows():
+            both = sorted(set(fields_) & set(row.config))
+            if both:
+                c.fail(
+                    join(join("train", profile), both[0]),
+                    f"a field no row sets ({row.name!r} at {row.source} sets {both[0]} itself)",
+                )
 
 
 def _check_unique_names(c: Checker, grid: Grid) -> None:

@@ -266,17 +266,21 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 # Which ready job takes a free slot first. Upstream kinds first (a teacher unblocks many
 # trainings); then evaluations, so a finished checkpoint's episodes reach the store before more
-# training starts; trainings seed by seed, so a grid stopped part-way leaves whole seed sets
+# training starts; among trainings, those a stopped run left part-way come before fresh ones
+# (their checkpoint is the nearest to an evaluation, and rows added to a grid do not hold back
+# what is half done); then seed by seed, so a grid stopped part-way leaves whole seed sets
 # (every row's seed 0) rather than every seed of the first rows. Ties keep the plan order.
 LAUNCH_ORDER = ("collect", "teacher", "cache", "eval", "train")
 assert sorted(LAUNCH_ORDER) == sorted(KINDS), "LAUNCH_ORDER ranks every job kind once"
 
 
-def launch_rank(job: Job) -> tuple[int, int]:
+def launch_rank(job: Job, resuming: bool = False) -> tuple[int, int, int]:
     """Sort key of a job among the ready ones: its kind's place in LAUNCH_ORDER, then for a
-    training its seed."""
-    seed = job.params.get("switches", {}).get("seed", 0) if job.kind == "train" else 0
-    return LAUNCH_ORDER.index(job.kind), int(seed)
+    training whether it resumes partial output (first) and its seed."""
+    if job.kind != "train":
+        return LAUNCH_ORDER.index(job.kind), 0, 0
+    seed = int(job.params.get("switches", {}).get("seed", 0))
+    return LAUNCH_ORDER.index(job.kind), 0 if resuming else 1, seed
 
 
 class Scheduler:
@@ -294,7 +298,10 @@ class Scheduler:
                 verdict.action, "queued"
             )
         self.started: dict[str, float] = {}
-        self.ready_order = sorted(graph.jobs.items(), key=lambda kv: launch_rank(kv[1]))
+        resuming = {key for key, verdict in verdicts.items() if verdict.action == "resume"}
+        self.ready_order = sorted(
+            graph.jobs.items(), key=lambda kv: launch_rank(kv[1], kv[0] in resuming)
+        )
 
     def run(self) -> None:
         self.view.start(self.states)
