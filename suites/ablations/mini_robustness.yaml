@@ -17,7 +17,7 @@
 # 10-19 minutes. Each evaluation is 380 episodes (100 in-domain, 140 perturbed,
 # 140 clean twins). With two seeds per trained row the grid is several hours of the two cores;
 # `--jobs` and `--executor ray` spread it over more, and `--device cuda` trains on a GPU.
-description: Mini robustness grid - ARPS, Fast-WAM-style, conv BC and blind on two tasks.
+description: Mini robustness grid - ARPS, Fast-WAM-style, conv BC (each also with colour jitter) and blind on two tasks.
 
 suite: suites/mini_two_tasks.yaml
 profile: mini
