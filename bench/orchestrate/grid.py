@@ -76,7 +76,7 @@ SWITCHES: dict[str, Callable[[Checker, Any, str], Any]] = {
     "stem": _choice(STEMS),
     # A training-recipe switch, so that a row can differ from another in its augmentation alone
     # (e.g. `conv_bc_color`); `bench.training.trainer.TrainConfig.augment_color` documents it.
-    "augment_color": lambda c, v, p: c.number(v, p, lo=0.0),
+    "augment_color": _weight,  # a number >= 0; the trainer checks < 1 at planning time
 }
 
 
