@@ -328,6 +328,30 @@ def test_manifest_keeps_the_rows_of_earlier_partial_runs(tmp_path: Path) -> None
     assert rows[("oracle", None)]["policy"] == "expert"
 
 
+def test_manifest_keeps_its_rows_when_the_same_grid_runs_from_another_checkout(
+    tmp_path: Path,
+) -> None:
+    """Two clones hold `suites/grid.yaml` at different absolute paths: a run from the second
+    continues the first's manifest instead of starting a new one."""
+    grids = []
+    for clone in ("clone_a", "clone_b"):
+        (tmp_path / clone / "suites").mkdir(parents=True)
+        grids.append(write_grid(tmp_path / clone / "suites"))
+    b = backend(tmp_path)
+    run(args(tmp_path, grids[0], only=("teacher_none",)), backend=b, out=io.StringIO())
+    run(args(tmp_path, grids[1], only=("oracle",)), backend=b, out=io.StringIO())
+    manifest = json.loads((tmp_path / "results" / "grid.json").read_text())
+    assert [(r["name"], r["seed"]) for r in manifest["rows"]] == [("teacher_none", 0),
+                                                                  ("oracle", None)]  # fmt: skip
+    assert manifest["grid"] == str(grids[1])  # the latest run's file
+    other = tmp_path / "elsewhere" / "grid.yaml"  # not under a suites/ folder: another grid
+    other.parent.mkdir()
+    other.write_text(grids[0].read_text())
+    run(args(tmp_path, other, only=("oracle",)), backend=b, out=io.StringIO())
+    manifest = json.loads((tmp_path / "results" / "grid.json").read_text())
+    assert [r["name"] for r in manifest["rows"]] == ["oracle"]
+
+
 def test_a_second_run_on_the_same_work_dir_is_refused(tmp_path: Path) -> None:
     import fcntl
 

@@ -12,8 +12,9 @@ from synthetic_store import fill_seeds, rate_string
 
 from bench.cli import main as cli_main
 from bench.core.errors import UserError
+from bench.orchestrate.scheduler import portable
 from bench.report.output import make_table
-from bench.report.publish import portable, publish
+from bench.report.publish import publish
 from bench.store import Store
 
 CELLS = {

@@ -24,6 +24,7 @@ from typing import Any, TextIO
 
 from bench.core.errors import ConfigError, UserError
 from bench.core.files import atomic_write_text
+from bench.core.paths import REPO
 from bench.orchestrate.executors import Bar, LocalExecutor, RayExecutor
 from bench.orchestrate.grid import Grid, load_grid
 from bench.orchestrate.jobs import (
@@ -517,13 +518,14 @@ def print_summary(s: PlanSettings, summary: RunSummary, out: TextIO) -> None:
 def write_manifest(s: PlanSettings, graph: JobGraph, summary: RunSummary) -> Path:
     """`<results>/grid.json`: each evaluated row and seed of the grid, its eval job, state and
     store run. Rows outside this run (`--only`) keep their entries from earlier runs of the same
-    grid, profile and suite."""
+    grid, profile and suite, where the grid and suite are the same files of a checkout: run from
+    another clone or worktree, `/a/suites/g.yaml` and `/b/suites/g.yaml` are the same grid."""
     ident = {"grid": str(s.grid.path.resolve()), "profile": s.profile,
              "suite": str(s.suite.resolve())}  # fmt: skip
     entries: dict[tuple[str, Any], dict[str, Any]] = {}
-    with contextlib.suppress(UserError, ValueError, KeyError):
+    with contextlib.suppress(UserError, ValueError, KeyError, TypeError):
         old = load_manifest(s.layout.results)
-        if {k: old.get(k) for k in ident} == ident:
+        if _same_grid(old, ident):
             entries = {(r["name"], r["seed"]): r for r in old["rows"]}
     for row, seed, key in graph.evals:
         entries[(row.name, seed)] = {
@@ -538,6 +540,31 @@ def write_manifest(s: PlanSettings, graph: JobGraph, summary: RunSummary) -> Pat
     path = s.layout.results / MANIFEST
     atomic_write_text(path, json.dumps(data, indent=1))
     return path
+
+
+def portable(path: str | None) -> str | None:
+    """A path of the machine that ran the grid, as the same command would name it in a fresh
+    checkout: from its `suites/` or `runs/` folder on (`/tmp/x/suites/a.yaml` -> `suites/a.yaml`),
+    else relative to the checkout, else its file name."""
+    if not path:
+        return path
+    parts = Path(path).parts
+    for anchor in ("suites", "runs"):
+        if anchor in parts:
+            index = len(parts) - 1 - parts[::-1].index(anchor)
+            return str(Path(*parts[index:]))
+    try:
+        return str(Path(path).resolve().relative_to(REPO))
+    except ValueError:
+        return Path(path).name
+
+
+def _same_grid(old: dict[str, Any], ident: dict[str, str]) -> bool:
+    """Whether a manifest on disk names the grid, profile and suite of `ident` (paths compared
+    as a fresh checkout would name them)."""
+    return old.get("profile") == ident["profile"] and all(
+        portable(old.get(k)) == portable(ident[k]) for k in ("grid", "suite")
+    )
 
 
 def _run_of(job: Job) -> str | None:
@@ -570,4 +597,4 @@ def load_manifest(results: str | os.PathLike[str]) -> dict[str, Any]:
         raise UserError(f"no {MANIFEST} in {results}: run `perturbation-suite run GRID`") from None
 
 
-__all__ = ["Job", "RunArgs", "RunSummary", "load_manifest", "run", "threads_per_job"]
+__all__ = ["Job", "RunArgs", "RunSummary", "load_manifest", "portable", "run", "threads_per_job"]

@@ -27,8 +27,8 @@ from typing import Any
 
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
-from bench.core.paths import REPO
 from bench.core.versions import package_versions
+from bench.orchestrate.scheduler import portable
 
 STORE_FILE = "store.sqlite"
 MANIFEST_FILE = "grid.json"
@@ -47,23 +47,6 @@ class Published:
     """Evaluations of the grid's manifest that had finished."""
     evaluations_planned: int
     files: tuple[Path, ...]
-
-
-def portable(path: str | None) -> str | None:
-    """A path of the machine that ran the grid, as the same command would name it in a fresh
-    checkout: from its `suites/` or `runs/` folder on (`/tmp/x/suites/a.yaml` -> `suites/a.yaml`),
-    else relative to the checkout, else its file name."""
-    if not path:
-        return path
-    parts = Path(path).parts
-    for anchor in ("suites", "runs"):
-        if anchor in parts:
-            index = len(parts) - 1 - parts[::-1].index(anchor)
-            return str(Path(*parts[index:]))
-    try:
-        return str(Path(path).resolve().relative_to(REPO))
-    except ValueError:
-        return Path(path).name
 
 
 def snapshot_store(source: Path, target: Path) -> None:
