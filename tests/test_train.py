@@ -14,6 +14,8 @@ from synthetic import NORMALIZATION, SyntheticWindows, write_synthetic_dataset
 
 from bench.cli import main
 from bench.core.errors import ConfigError, UserError
+from bench.orchestrate.jobs import Job, Probe
+from bench.orchestrate.runners import HarnessBackend
 from bench.policies.checkpoint import CheckpointPolicy
 from bench.policies.protocol import Observation
 from bench.training.profiles import load_profile
@@ -185,6 +187,30 @@ class Killed(Exception):
     pass
 
 
+def probe_train(out: Path) -> Probe:
+    """What the grid's scheduler sees at a training output directory."""
+    ledger = str(out.parent / "ledger")
+    job = Job(key="k", kind="train", slot="train/x/s0", label="train x s0", inputs={},
+              params={}, deps=(), output=str(out), ledger_dir=ledger)  # fmt: skip
+    return HarnessBackend().probe(job)
+
+
+def test_a_training_killed_before_its_first_checkpoint_starts_afresh(tmp_path: Path) -> None:
+    """Its directory holds the config and a few metrics but no state to resume from: the grid
+    plans it as a fresh run, not as a resumption (which would put it ahead of other work)."""
+
+    def kill_after_step_1(step: int) -> None:
+        if step == 1:
+            raise Killed  # before the step-2 checkpoint
+
+    with pytest.raises(Killed):
+        fit(tiny_cfg(), SyntheticWindows(n=12, size=32), tmp_path / "cut", NORMALIZATION,
+            progress=False, on_step=kill_after_step_1)  # fmt: skip
+    assert (tmp_path / "cut" / "config.json").is_file()
+    assert probe_train(tmp_path / "cut").state == "missing"
+    assert probe_train(tmp_path / "never_started").state == "missing"
+
+
 def test_resume_after_a_kill_reproduces_the_uninterrupted_parameters(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -206,6 +232,8 @@ def test_resume_after_a_kill_reproduces_the_uninterrupted_parameters(
             on_step=kill_after_step_3,
         )
     assert not (tmp_path / "cut" / "DONE").exists()
+    assert probe_train(tmp_path / "cut").state == "partial"
+    assert probe_train(whole).state == "done"
     forbid_unpickling(monkeypatch)
     resumed = fit(cfg, teacher_windows, tmp_path / "cut", NORMALIZATION, progress=False)
     for name in ("train_state.safetensors", "model.safetensors"):

@@ -34,6 +34,7 @@ LIBRARIES: dict[str, tuple[str, ...]] = {
     "eval": ("mani-skill", "sapien", "torch"),
 }
 DONE_MARKER = "DONE"  # written by bench.training.trainer into a finished checkpoint directory
+TRAIN_STATE = "train_state.safetensors"  # the trainer's resumable state, every ckpt_every steps
 
 
 @dataclasses.dataclass
@@ -106,9 +107,9 @@ def _probe_train(job: Job) -> Probe:
     checkpoint = _checkpoint_of(job.ledger_dir, job.key, out)
     if (checkpoint / DONE_MARKER).is_file():
         return Probe("done", str(checkpoint))
-    if out.is_dir() and any(out.iterdir()):
+    if (out / TRAIN_STATE).is_file():
         return Probe("partial", f"unfinished checkpoint in {out}")
-    return Probe("missing")
+    return Probe("missing")  # nothing, or a start killed before its first checkpoint: step 0
 
 
 def _checkpoint_of(ledger_dir: str, key: str, default: Path) -> Path:
