@@ -26,5 +26,5 @@ train:
   batch_size: 32
   lr: 1.0e-3
   threads: 1
-  ckpt_every: 500
+  ckpt_every: 100     # ~4 min of a one-core training here: a kill loses little (14 MB per save)
   log_every: 50
