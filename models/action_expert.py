@@ -55,6 +55,9 @@ class ActionExpert(nn.Module):
         )
         self.out_norm = nn.LayerNorm(aw)
         self.out = nn.Linear(aw, cfg.action_dim)
+        if cfg.action_out_init == "zero":
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
 
     def context(self, text: torch.Tensor, proprio: torch.Tensor, features: torch.Tensor) -> Context:
         """Projects the context once: every block's keys and values, and (global conditioning)

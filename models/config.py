@@ -9,6 +9,7 @@ from typing import Any
 
 from bench.core.vocabulary import (
     ACTION_CONDITIONINGS,
+    ACTION_OUT_INITS,
     ARCHITECTURES,
     CHUNK,
     FUTURE_TARGETS,
@@ -119,6 +120,12 @@ class PolicyConfig:
     """How instruction and proprio reach the action expert: `global` (fused into every action
     token with the flow time; the cross-attention reads the visual features only) or `tokens`
     (two context tokens beside the features)."""
+    action_out_init: str = "default"
+    """The action expert's output layer at initialisation: `default` (PyTorch's uniform init) or
+    `zero` (weights and bias zero, as diffusion transformers start their last layer: the
+    predicted chunk starts at the normalised mean and the blocks below get no gradient until the
+    layer has grown, so early updates do not follow a random readout). The ARPS family only:
+    conv BC has no action expert."""
     action_width: int = 64
     """Hidden width of the action expert."""
     action_layers: int = 4
@@ -191,6 +198,16 @@ class PolicyConfig:
             self.action_conditioning in ACTION_CONDITIONINGS,
             "action_conditioning",
             f"expected one of {ACTION_CONDITIONINGS}, got {self.action_conditioning!r}",
+        )
+        _check(
+            self.action_out_init in ACTION_OUT_INITS,
+            "action_out_init",
+            f"expected one of {ACTION_OUT_INITS}, got {self.action_out_init!r}",
+        )
+        _check(
+            self.architecture == "arps" or self.action_out_init == "default",
+            "action_out_init",
+            "`default` for conv_bc, which has no action expert",
         )
         _check(
             self.flow_prediction in ("x0", "velocity"),

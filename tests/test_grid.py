@@ -183,6 +183,11 @@ def test_products_combine_axes(tmp_path: Path) -> None:
         ("axes: {}\nseeds: [0, 0]\n", "seeds", "distinct seeds"),
         ("axes: {}\nseeds: {quick: [-1]}\n", "seeds.quick[0]", "an integer in [0"),
         ("axes: {}\neval: {categories: [camera, weather]}\n", "eval.categories[1]", "one of"),
+        (
+            "axes:\n  init: [{name: z, action_out_init: small}]\n",
+            "axes.init[0].action_out_init",
+            "one of default, zero",
+        ),
         ("axes: {}\neval: {worker: 2}\n", "eval.worker", "no unknown key"),
         ("axes: {}\neval: {replan: 0}\n", "eval.replan", "an integer in [1, 32]"),
         ("axes: {}\ntypo: 1\n", "typo", "no unknown key"),

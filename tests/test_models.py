@@ -64,6 +64,7 @@ VARIANTS = [
     {"interface": "jepa_dense", "teacher": "jepa-mini", "teacher_dim": TEACHER_DIM},
     {"interface": "jepa_dense"},
     {"interface": "fast_wam"},
+    {"action_out_init": "zero"},
 ]
 
 
@@ -220,12 +221,36 @@ def test_losses_decrease_on_a_tiny_overfit(teacher: str) -> None:
         ({"width": 20}, "width"),
         ({"latent_dim": 40}, "latent_dim"),
         ({"text_encoder": "bert"}, "text_encoder"),
+        ({"action_out_init": "small"}, "action_out_init"),
+        ({"architecture": "conv_bc", "action_out_init": "zero"}, "action_out_init"),
     ],
 )
 def test_invalid_combinations_are_refused_naming_the_field(overrides: dict, field: str) -> None:
     with pytest.raises(ModelConfigError) as err:
         tiny(**overrides).validate()
     assert err.value.field == field and str(err.value).startswith(field)
+
+
+def test_a_zero_output_layer_starts_at_the_mean_and_trains_its_readout_first() -> None:
+    """`action_out_init=zero`: every predicted chunk starts at the normalised mean (zero), the
+    first backward reaches the output layer only, and after one update the layers below learn."""
+    torch.manual_seed(0)
+    model = ArpsPolicy(tiny(action_out_init="zero"))
+    assert not model.action.out.weight.any() and not model.action.out.bias.any()
+    b = batch()
+    chunk = model.export_inference().predict_chunk(b["frames"][:, 0], b["proprio"],
+                                                   b["instruction"])  # fmt: skip
+    assert chunk.abs().max() < 1e-6  # x0 = 0 at every Euler step, up to rounding
+    model.compute_loss(b, torch.Generator().manual_seed(0))["loss"].backward()
+    assert model.action.out.weight.grad.abs().sum() > 0
+    assert all(not p.grad.any() for p in model.action.blocks.parameters() if p.grad is not None)
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.1)
+    optimizer.step()
+    optimizer.zero_grad()
+    model.compute_loss(b, torch.Generator().manual_seed(1))["loss"].backward()
+    assert any(p.grad.abs().sum() > 0 for p in model.action.blocks.parameters())
+    default = ArpsPolicy(tiny())
+    assert default.action.out.weight.abs().sum() > 0
 
 
 def test_a_teacher_model_needs_the_teacher_width() -> None:

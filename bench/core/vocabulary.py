@@ -55,6 +55,9 @@ STEMS = ("conv", "dct")
 """How the video expert embeds the current frame."""
 ACTION_CONDITIONINGS = ("global", "tokens")
 """How instruction and proprio reach the action expert."""
+ACTION_OUT_INITS = ("default", "zero")
+"""How the action expert's output layer starts: PyTorch's default or zero (the first updates
+then shape the output alone, and no random head pushes early gradients into the features)."""
 FUTURE_TARGETS = {"both": (1, 2), "near": (1,), "present": (0,)}
 """Future-target name -> the latent horizons its state tokens are supervised at."""
 STATE_LOSSES = ("both", "abs", "delta", "none")

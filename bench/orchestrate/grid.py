@@ -19,6 +19,7 @@ from typing import Any
 from bench.core.errors import ConfigError, UserError
 from bench.core.schema import Checker, join, read_yaml
 from bench.core.vocabulary import (
+    ACTION_OUT_INITS,
     ARCHITECTURES,
     CHUNK,
     EVAL_CATEGORIES,
@@ -74,6 +75,7 @@ SWITCHES: dict[str, Callable[[Checker, Any, str], Any]] = {
     "architecture": _choice(ARCHITECTURES),
     "blind": lambda c, v, p: c.boolean(v, p),
     "stem": _choice(STEMS),
+    "action_out_init": _choice(ACTION_OUT_INITS),
     # A training-recipe switch, so that a row can differ from another in its augmentation alone
     # (e.g. `conv_bc_color`); `bench.training.trainer.TrainConfig.augment_color` documents it.
     "augment_color": _weight,  # a number >= 0; the trainer checks < 1 at planning time
