@@ -262,6 +262,19 @@ def test_shipped_mini_robustness_grid_asks_the_robustness_question() -> None:
         assert len([v for v in suite.variants() if v.task == task]) >= 70
 
 
+def test_shipped_seed_lever_grid_compares_spreads_over_five_seeds() -> None:
+    """Each lever differs from the ARPS default in one switch; five seeds per row at `quick`,
+    the same in-domain episodes, conv BC as the reference spread."""
+    grid = load_grid(REPO / "suites" / "ablations" / "seed_levers.yaml")
+    rows = {r.name: r for r in grid.selected_rows("quick")}
+    assert grid.profile == "quick" and len(grid.seeds_for("quick")) >= 5
+    assert grid.eval.categories == ("in_domain",) and not grid.eval.clean_arm
+    assert rows["zero_out"].config == {**rows["default"].config, "action_out_init": "zero"}
+    assert rows["conv_bc"].config["architecture"] == "conv_bc"
+    levers = [r for r in rows.values() if r.axis == "recipe"]
+    assert levers and all(len(r.overrides) == 1 for r in levers)
+
+
 def test_colour_jitter_rows_differ_from_their_plain_twins_in_that_switch_alone(
     tmp_path: Path,
 ) -> None:

@@ -1,0 +1,52 @@
+# Recipe levers against the seed-to-seed spread of the ARPS default at `quick`. Training is
+# deterministic for a seed, so the seed is the only source of run-to-run variation, and the
+# default's in-domain success on PushCube spreads over 56-96 % across seeds (SD 12-16 points,
+# docs/models.md "Training seeds") while conv BC's spreads over 84-94 %. Each lever row differs
+# from the default in one recipe switch; every row is trained on five seeds, on the same
+# demonstrations and teacher, and evaluated on the same in-domain episodes, so the table's
+# seed-level interval and Welch test compare the spreads and the means. The lever is meant for
+# the whole ARPS family; conv BC is here as the reference spread.
+#
+#   perturbation-suite run suites/ablations/seed_levers.yaml           # every row, five seeds
+#   perturbation-suite run suites/ablations/seed_levers.yaml --only default,zero_out
+#
+# Cost on the 2-core CPU machine: a `quick` ARPS training took 4-13 minutes (docs/performance.md),
+# an in-domain evaluation (50 episodes) 1-2 minutes; ten ARPS trainings are one to two hours.
+description: Recipe levers against the ARPS default's seed-to-seed spread at quick (in-domain, five seeds).
+
+suite: suites/quick_push.yaml
+profile: quick
+
+seeds:
+  quick: [0, 1, 2, 3, 4]
+  mini: [0, 1, 2]
+
+demos:
+  episodes_per_task: {quick: 100, mini: 300}
+  workers: 2
+
+train: {}
+
+eval:
+  workers: 1
+  categories: [in_domain]   # the spread in-domain is the question
+  clean_arm: false
+
+defaults:
+  interface: arps
+  teacher: jepa-mini
+  num_state_tokens: 32
+  extract_layer: mid
+  future_target: both
+  state_loss: both
+  detach_predictor_input: false
+  video_loss_weight: 1.0
+
+axes:
+  recipe:
+    # The action expert's output layer starts at zero (diffusion transformers' practice): early
+    # updates shape the readout before they reach the features.
+    - {name: zero_out, action_out_init: zero}
+
+baselines:
+  - {name: conv_bc, axis: reference, architecture: conv_bc, teacher: none}
