@@ -77,6 +77,14 @@ def test_profiles_resolve_and_refuse_bad_keys_naming_them(tmp_path: Path) -> Non
         load_profile("huge")
 
 
+def test_a_folder_named_like_a_profile_does_not_hide_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "mini").mkdir()  # e.g. a work folder
+    monkeypatch.chdir(tmp_path)
+    assert resolve_config("mini").profile == "mini"
+
+
 def test_config_hash_is_stable_and_ignores_how_a_run_is_carried_out() -> None:
     a = resolve_config("quick", {"threads": 2, "log_every": 5})
     assert a.hash() == resolve_config("quick").hash()

@@ -33,9 +33,10 @@ TRAIN_FIELDS = (
 
 
 def profile_path(name_or_path: str | Path) -> Path:
-    """`quick` -> suites/profiles/quick.yaml; an existing path is taken as is."""
+    """`quick` -> suites/profiles/quick.yaml; a YAML path or an existing file is taken as is (a
+    folder named `mini` in the working directory does not hide the profile)."""
     path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml") or path.exists():
+    if path.suffix in (".yaml", ".yml") or path.is_file():
         if not path.is_file():
             raise UserError(f"{path}: no such profile file")
         return path
