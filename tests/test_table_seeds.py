@@ -15,6 +15,7 @@ from synthetic_store import fill_seeds, in_domain, rate_string
 
 import bench.report.plots as plots
 from bench.core import stats
+from bench.core.errors import UserError
 from bench.report.output import write_table
 from bench.report.table import build_table
 from bench.store import Store
@@ -255,3 +256,32 @@ def test_benchmark_times_rows_of_several_seeds(capsys):
     assert main(["benchmark", "table", "--rows", "600", "--runs", "3", "--seeds", "2"]) == 0
     printed = capsys.readouterr().out
     assert "600 synthetic episodes over 6 runs (3 rows x 2 seeds)" in printed
+
+
+def test_against_compares_every_row_with_the_row_asked_for(tmp_path):
+    """`--against conv_bc`: an augmented twin (conv_bc_color) against its plain row, at the seed
+    level, with the same test as against the default; an unknown row is refused."""
+    plain, jittered = {0: 10, 1: 12, 2: 11}, {0: 15, 1: 17, 2: 18}
+    store = Store(tmp_path / "results")
+    fill_seeds(store, {
+        **seeded_rows(),
+        "conv_bc": ("reference", in_domain({s: (k, N) for s, k in plain.items()})),
+        "conv_bc_color": ("augmentation", in_domain({s: (k, N) for s, k in jittered.items()})),
+    })  # fmt: skip
+    table = build_table(store, against="conv_bc")
+    assert table.default_name == "conv_bc"
+    d = delta(table.deltas, "conv_bc_color")
+    ref = ttest_ind(rates(jittered), rates(plain), equal_var=False)
+    assert d["test"] == "welch"
+    assert d["delta"] == pytest.approx(rates(jittered).mean() - rates(plain).mean())
+    assert d["p_value"] == pytest.approx(ref.pvalue) and d["significant"] == (ref.pvalue < 0.05)
+    assert "conv_bc" not in set(table.deltas["name"])  # no row against itself
+    assert delta(table.deltas, "default")["delta"] == pytest.approx(
+        rates(DEFAULT).mean() - rates(plain).mean())  # fmt: skip
+    assert any("--against conv_bc" in n for n in table.notes)
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    assert "Δ: difference vs the `conv_bc` row (`--against`)." in md
+    assert "detectable" in md and "vs 'conv_bc' detectable" in md
+    with pytest.raises(UserError, match="--against 'conv_bc_colour': no such row"):
+        build_table(store, against="conv_bc_colour")
+    store.close()

@@ -42,6 +42,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "untrained references), e.g. 0,1,2",
     )
     parser.add_argument(
+        "--against",
+        default="default",
+        metavar="ROW",
+        help="the row every Δ column compares with (default: `default`), e.g. the plain twin "
+        "of an augmented row: `--against conv_bc` for `conv_bc_color`",
+    )
+    parser.add_argument(
         "--replicate",
         default="",
         help="comma-separated training seeds disjoint from --seeds: also write their table to "
@@ -58,11 +65,14 @@ def run(args: argparse.Namespace) -> int:
 
     seeds = parse_seeds(args.seeds) if args.seeds else None
     if not args.replicate:
-        report = make_table(args.results, args.out, args.reference, args.suite_hash, seeds)
+        report = make_table(args.results, args.out, args.reference, args.suite_hash, seeds,
+                            args.against)  # fmt: skip
         print("\n".join(report.summary_lines()))
         return 0
     if seeds is None:
         raise UserError("--replicate: give the first seed set with --seeds, e.g. --seeds 0,1,2")
+    if args.against != "default":
+        raise UserError("--against: the replication check compares Δs vs the default only")
     first, second, rep, written = make_replication(
         args.results, seeds, parse_seeds(args.replicate, "--replicate"), args.out, args.reference,
         args.suite_hash,

@@ -32,6 +32,7 @@ from bench.report.table import (
     seeds_frame,
     tidy_frame,
 )
+from bench.report.table_model import DEFAULT_ROW
 from bench.store import Store
 
 # -- writing -------------------------------------------------------------------------------------
@@ -126,6 +127,15 @@ PAIRS_LEGEND = (
 )
 
 
+def legend_for(table: AblationTable) -> str:
+    """LEGEND, naming the row the Δ columns compare with when it is not the default."""
+    name = table.default_name
+    if name is None or name == DEFAULT_ROW:
+        return LEGEND
+    return LEGEND.replace("Δ: difference vs the `default` row.", f"Δ: difference vs the `{name}` "
+                          "row (`--against`).")  # fmt: skip
+
+
 @dataclass
 class WrittenTable:
     """Files written by write_table."""
@@ -152,7 +162,8 @@ def write_table(
     ref = reference_frame(table) if reference else None
     under = {section: table.section_notes.get(section, []) for section in ("perturbed", "clean")}
     general = [n for n in table.notes if not any(n in notes for notes in under.values())]
-    md = [f"# Ablation table ({table.suite_label})", "", LEGEND, ""]
+    legend = legend_for(table)
+    md = [f"# Ablation table ({table.suite_label})", "", legend, ""]
     md += [f"> note: {n}" for n in general] + ([""] if general else [])
     md += ["## Success under perturbation", "", markdown_table(main), ""]
     md += [f"- {n}" for n in under["perturbed"]] + ([""] if under["perturbed"] else [])
@@ -165,7 +176,7 @@ def write_table(
     tex.append(
         _latex(
             main,
-            " ".join([f"Ablation table, {table.suite_label}. {LEGEND}", *under["perturbed"]]),
+            " ".join([f"Ablation table, {table.suite_label}. {legend}", *under["perturbed"]]),
             "tab:ablation",
             axis_rows=True,
         )
@@ -256,12 +267,14 @@ def make_table(
     reference: bool = False,
     suite_hash: str | None = None,
     seeds: tuple[int, ...] | None = None,
+    against: str = DEFAULT_ROW,
 ) -> TableReport:
     """build_table + write_table over the store in results_dir (the `table` command); out_dir
-    defaults to results_dir; `seeds` keeps those training seeds only."""
+    defaults to results_dir; `seeds` keeps those training seeds only; the Δ columns compare with
+    the row `against`."""
     store = Store(results_dir, create=False)
     try:
-        table = build_table(store, suite_hash=suite_hash, seeds=seeds)
+        table = build_table(store, suite_hash=suite_hash, seeds=seeds, against=against)
     finally:
         store.close()  # the last connection checkpoints the WAL: no -wal / -shm left beside it
     written = write_table(table, out_dir if out_dir is not None else results_dir, reference)

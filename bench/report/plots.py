@@ -512,8 +512,9 @@ def _forest_handles(table: AblationTable) -> list[Line2D]:
                label="p ≥ 0.05"),
     ]  # fmt: skip
     if table.has_seeds:
+        label = f"a seed − {table.default_name or 'default'} mean"
         handles.append(Line2D([], [], color="0.3", marker="o", linestyle="", markersize=3.2,
-                              markerfacecolor="white", label="a seed − default mean"))  # fmt: skip
+                              markerfacecolor="white", label=label))  # fmt: skip
     return handles
 
 
@@ -521,7 +522,8 @@ def plot_forest(table: AblationTable, path: Path) -> Path:
     """Forest plot: Δ In-domain avg and Δ Total vs the default row per row (Welch interval over
     seeds, or the paired Newcombe interval between checkpoints), two panels side by side, rows
     grouped by axis, a vertical line at 0, the seeds' points beside seed-level rows."""
-    title = "Difference vs the default row"
+    versus = table.default_name or "default"
+    title = "Difference vs the default row" if versus == "default" else f"Difference vs {versus!r}"
     if table.default_name is None or table.deltas.empty:
         return _message_figure(path, title, "no run named 'default': no differences")
     rows = grouped_rows(table, exclude=frozenset({table.default_name}))
@@ -548,7 +550,7 @@ def plot_forest(table: AblationTable, path: Path) -> Path:
             _forest_panel(ax, sub, rows, styles, seeds[(group, column)])
             _row_guides(ax, rows)
             ax.set_title(label)
-            ax.set_xlabel("Δ success vs default (pp)")
+            ax.set_xlabel(f"Δ success vs {table.default_name} (pp)")
         axes[0][0].set_xlim(*limits)
         _label_rows(axes[0][0], rows)
         _space_panels(fig)

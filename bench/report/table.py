@@ -479,14 +479,22 @@ def _missing_reference_note(name: str, rows: int) -> str:
 
 
 def build_table(
-    store: Store, suite_hash: str | None = None, seeds: tuple[int, ...] | None = None
+    store: Store,
+    suite_hash: str | None = None,
+    seeds: tuple[int, ...] | None = None,
+    against: str = DEFAULT_ROW,
 ) -> AblationTable:
     """Aggregates the store into the ablation table of one suite (see the module docstring),
-    of the given training seeds only when `seeds` is set."""
+    of the given training seeds only when `seeds` is set. The Δ columns compare every row with
+    the row named `against` (the default row unless another is asked for, e.g. the plain twin
+    of an augmented row)."""
     found = sel.select_runs(store, suite_hash, seeds)
     runs = found.runs
     names = list(found.rows["name"])
-    references = [r for r in (DEFAULT_ROW, BLIND_ROW) if r in names]
+    if against != DEFAULT_ROW and against not in names:
+        raise UserError(f"--against {against!r}: no such row in this suite's table (rows: "
+                        f"{', '.join(names)})")  # fmt: skip
+    references = [r for r in dict.fromkeys((against, BLIND_ROW)) if r in names]
     partners = {ref: _partners(runs, ref) for ref in references}
     counts, pairs = _fetch_counts(store, list(runs["run_id"]), partners)
     if counts.empty:
@@ -507,14 +515,19 @@ def build_table(
     seed_levels = run_names.merge(_with_rates(run_levels.sum()), on="run_id")
     levels = _pool_seeds(seed_levels, ["name", "axis", "category", "level"])
 
-    default = DEFAULT_ROW if DEFAULT_ROW in names else None
+    default = against if against in names else None
     blind = BLIND_ROW if BLIND_ROW in names else None
     notes = found.notes + [_missing_reference_note(r, len(names)) for r in (DEFAULT_ROW, BLIND_ROW)
                            if r not in names]  # fmt: skip
+    if against != DEFAULT_ROW:
+        notes.insert(0, f"every Δ column compares a row with the row {against!r} (`--against "
+                        f"{against}`), not with the default")  # fmt: skip
     deltas = _reference_deltas(found, pairs, cells, default, table_columns, "only_default")
     blind_deltas = _reference_deltas(found, pairs, cells, blind, table_columns, "only_blind")
     near_blind = _near_blind(blind_deltas)
-    section_notes = _section_notes(deltas, cells, seed_cells, blind is not None, near_blind)
+    versus = "the default" if against == DEFAULT_ROW else f"{against!r}"
+    section_notes = _section_notes(deltas, cells, seed_cells, blind is not None, near_blind,
+                                   versus)  # fmt: skip
     return AblationTable(
         rows=found.rows,
         runs=runs,
@@ -544,10 +557,12 @@ def _section_notes(
     seed_cells: pd.DataFrame,
     has_blind: bool,
     near_blind: list[str],
+    versus: str = "the default",
 ) -> dict[str, list[str]]:
-    """The notes printed under the main section (≈ blind, power) and the clean section."""
+    """The notes printed under the main section (≈ blind, power) and the clean section; `versus`
+    names the row the Δ columns compare with."""
     power = [
-        _power_note(deltas, cells, seed_cells, group, column)
+        _power_note(deltas, cells, seed_cells, group, column, versus)
         for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL), ("clean", TOTAL))
     ]
     return {
@@ -620,21 +635,31 @@ def _at(values: tuple[float, float], n: tuple[float, float], unit: str, per: str
 
 
 def _power_note(
-    deltas: pd.DataFrame, cells: pd.DataFrame, seed_cells: pd.DataFrame, group: str, column: str
+    deltas: pd.DataFrame,
+    cells: pd.DataFrame,
+    seed_cells: pd.DataFrame,
+    group: str,
+    column: str,
+    versus: str = "the default",
 ) -> str:
-    """One sentence: the smallest difference vs the default this column detects (alpha ALPHA
-    two-sided, power POWER) and what it rests on: the between-seed SD when rows have >= 2 seeds
-    there, else the paired discordance between checkpoints."""
+    """One sentence: the smallest difference vs the reference row (`versus`) this column detects
+    (alpha ALPHA two-sided, power POWER) and what it rests on: the between-seed SD when rows have
+    >= 2 seeds there, else the paired discordance between checkpoints."""
     label = _label(group, column)
     c = cells[(cells["group"] == group) & (cells["column"] == column)]
     seeded = c[c["n_seeds"] >= 2]
     if len(seeded):
-        return _seed_power_note(seeded, seed_cells, group, column, label)
-    return _checkpoint_power_note(deltas, cells, group, column, label)
+        return _seed_power_note(seeded, seed_cells, group, column, label, versus)
+    return _checkpoint_power_note(deltas, cells, group, column, label, versus)
 
 
 def _seed_power_note(
-    seeded: pd.DataFrame, seed_cells: pd.DataFrame, group: str, column: str, label: str
+    seeded: pd.DataFrame,
+    seed_cells: pd.DataFrame,
+    group: str,
+    column: str,
+    label: str,
+    versus: str = "the default",
 ) -> str:
     """The power of the seed-level test: a two-sample t-test on per-seed rates at the pooled
     between-seed SD of the rows with >= 2 seeds, for their median (and smallest) seed count."""
@@ -655,14 +680,19 @@ def _seed_power_note(
         )
     d = stats.detectable_two_sample_difference(pooled_sd, np.array(k), stats.ALPHA, POWER)
     return (
-        f"power, {label}: the smallest configuration-level difference vs the default detectable "
+        f"power, {label}: the smallest configuration-level difference vs {versus} detectable "
         f"with {100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, two-sample t-test on "
         f"per-seed rates, noncentral t) is {_at((d[0], d[1]), k, 'seeds', 'row')}, from {basis}"
     )
 
 
 def _checkpoint_power_note(
-    deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str, label: str
+    deltas: pd.DataFrame,
+    cells: pd.DataFrame,
+    group: str,
+    column: str,
+    label: str,
+    versus: str = "the default",
 ) -> str:
     """The power of the paired comparison of checkpoints (one seed per row): Connor's McNemar
     approximation at the observed (or worst-case) discordance."""
@@ -675,7 +705,7 @@ def _checkpoint_power_note(
     )
     at = _at((d_median, d_smallest), (median, smallest), inputs.unit)
     text = (
-        f"power, {label}: the smallest paired difference between checkpoints vs the default "
+        f"power, {label}: the smallest paired difference between checkpoints vs {versus} "
         f"(one seed: seed variance not estimated) detectable with {100 * POWER:.0f} % power "
         f"(α = {stats.ALPHA} two-sided, McNemar; Connor 1987 normal approximation) is {at}, with "
         f"{inputs.basis}"
