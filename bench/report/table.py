@@ -517,8 +517,8 @@ def build_table(
 
     default = against if against in names else None
     blind = BLIND_ROW if BLIND_ROW in names else None
-    notes = found.notes + [_missing_reference_note(r, len(names)) for r in (DEFAULT_ROW, BLIND_ROW)
-                           if r not in names]  # fmt: skip
+    missing = [r for r in (against, BLIND_ROW) if r not in names]
+    notes = found.notes + [_missing_reference_note(r, len(names)) for r in missing]
     if against != DEFAULT_ROW:
         notes.insert(0, f"every Δ column compares a row with the row {against!r} (`--against "
                         f"{against}`), not with the default")  # fmt: skip

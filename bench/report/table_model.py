@@ -47,7 +47,8 @@ class AblationTable:
     suite_hash: str
     """The suite every run of the table was evaluated on."""
     default_name: str | None
-    """`default` when the store has that row, else None."""
+    """The row every Δ column compares with: `default` when the store has that row (else None),
+    or the row `build_table(against=...)` named."""
     notes: list[str] = field(default_factory=list)
     """Things the reader must know (seeds per row, runs superseded or left out, missing
     default row, ...), the section notes included."""
