@@ -21,6 +21,7 @@ from bench.core.errors import ConfigError, UserError
 from bench.orchestrate.executors import Bar, _parse_event
 from bench.orchestrate.grid import load_grid
 from bench.orchestrate.jobs import JobGraph, Layout, PlanSettings, build_graph
+from bench.orchestrate.runners import TRAIN_STATE
 from bench.orchestrate.scheduler import JobView, RunArgs, format_bar, run
 from bench.store import Store
 
@@ -232,7 +233,7 @@ def test_a_stopped_training_resumes_before_fresh_ones_of_lower_seeds(tmp_path: P
     run(args(tmp_path, grid, only=("default",)), backend=first, out=io.StringIO())
     partial = next((tmp_path / "runs" / "train").glob("default_s1-*"))
     (partial / "DONE").unlink()
-    (partial / "step").write_text("2")  # as if stopped after step 2
+    (partial / TRAIN_STATE).write_text("2")  # as if stopped after its step-2 checkpoint
     (tmp_path / "exec.log").unlink()
     b = backend(tmp_path)
     run(args(tmp_path, grid, only=("default", "teacher_none"), jobs=1), backend=b,
@@ -259,7 +260,7 @@ def test_partial_outputs_are_resumed(tmp_path: Path) -> None:
     run(args(tmp_path, grid, only=("default",)), backend=b, out=io.StringIO())
     train_dir = next((tmp_path / "runs" / "train").iterdir())
     (train_dir / "DONE").unlink()
-    (train_dir / "step").write_text("2")  # as if killed after step 2
+    (train_dir / TRAIN_STATE).write_text("2")  # as if killed after its step-2 checkpoint
     plan = io.StringIO()
     run(args(tmp_path, grid, only=("default",), dry_run=True), backend=b, out=plan)
     line = next(li for li in plan.getvalue().splitlines() if "train default s0" in li)

@@ -23,7 +23,7 @@ from bench.core.errors import ConfigError
 from bench.core.files import canonical_json
 from bench.orchestrate.grid import GRID_TRAIN_FIELDS, SWITCHES
 from bench.orchestrate.jobs import Job
-from bench.orchestrate.runners import HarnessBackend
+from bench.orchestrate.runners import TRAIN_STATE, HarnessBackend
 
 GRID = """
 suite: {suite}
@@ -138,7 +138,7 @@ class FakeBackend(HarnessBackend):
     def _train(self, p: dict[str, Any]) -> dict[str, Any]:
         out = Path(p["out_dir"])
         out.mkdir(parents=True, exist_ok=True)
-        step_file = out / "step"
+        step_file = out / TRAIN_STATE  # where the real trainer keeps its resumable state
         start = int(step_file.read_text()) if step_file.exists() else 0  # resume
         for step in tqdm(range(start, self.train_steps), desc="train", unit="steps"):
             time.sleep(self.step_s)
