@@ -265,7 +265,8 @@ def _reference_legend(fig: plt.Figure, table: AblationTable, extra: list[Line2D]
     """The legend below the panels: what the reference lines and whiskers are."""
     handles = list(extra)
     if table.default_name is not None:
-        handles.append(Line2D([], [], color=DEFAULT_COLOUR, linestyle=":", label="default row"))
+        label = "default row" if table.default_name == "default" else f"{table.default_name} row"
+        handles.append(Line2D([], [], color=DEFAULT_COLOUR, linestyle=":", label=label))
     if table.blind_name is not None:
         handles.append(
             Line2D([], [], color=REFERENCE_COLOUR, linestyle="--", label="blind control")
