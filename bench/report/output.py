@@ -21,6 +21,7 @@ from bench.report.reference import (
     REFERENCE_LABEL,
 )
 from bench.report.replication import Replication, compare_tables, write_replication
+from bench.report.spread import SPREAD_LEGEND, spread_frame
 from bench.report.table import (
     BLIND_COLUMNS,
     AblationTable,
@@ -155,7 +156,7 @@ def write_table(
     PNG figures (per category, per level, forest of the Δ vs default); returns their paths.
     Notes that belong to a section (power, the rows marked ≈ blind) are printed under it and in
     the LaTeX caption, the others on top; with several seeds a row, the episode-level paired
-    comparisons follow the clean arm."""
+    comparisons and the seed spread (`bench.report.spread`) follow the clean arm."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     main, clean = main_frame(table), display_frame(table, "clean")
@@ -172,6 +173,9 @@ def write_table(
     if table.has_seeds:
         md += ["## Episode-level paired comparisons within training seeds", "", PAIRS_LEGEND, ""]
         md += [markdown_table(pairs_frame(table)), ""]
+        spread = spread_frame(table)
+        if not spread.empty:
+            md += ["## Seed spread", "", SPREAD_LEGEND, "", markdown_table(spread), ""]
     tex = ["% requires \\usepackage{booktabs}"]
     tex.append(
         _latex(
