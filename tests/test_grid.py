@@ -272,7 +272,31 @@ def test_shipped_seed_lever_grid_compares_spreads_over_five_seeds() -> None:
     assert rows["zero_out"].config == {**rows["default"].config, "action_out_init": "zero"}
     assert rows["conv_bc"].config["architecture"] == "conv_bc"
     levers = [r for r in rows.values() if r.axis == "recipe"]
-    assert levers and all(len(r.overrides) == 1 for r in levers)
+    assert levers and all(1 <= len(r.overrides) <= 2 for r in levers)
+
+
+def test_a_row_sets_its_own_schedule(tmp_path: Path) -> None:
+    """`steps` and `batch_size` are row switches (the seed levers' batch-against-steps rows):
+    the resolved training config of the row has them in place of the profile's, the other rows
+    keep the profile's, and a grid-wide `train:` entry may not set them as well."""
+    from bench.orchestrate.runners import HarnessBackend
+    from bench.training.profiles import load_profile
+
+    grid = load_grid(REPO / "suites" / "ablations" / "seed_levers.yaml")
+    rows = {r.name: r for r in grid.selected_rows("quick")}
+    backend, quick = HarnessBackend(), load_profile("quick")["train"]
+    resolved = {name: backend.resolve_train("quick", {**rows[name].config, "seed": 0})[0]
+                for name in ("default", "batch_32", "steps_2800")}  # fmt: skip
+    assert (resolved["default"]["steps"], resolved["default"]["batch_size"]) == (
+        quick["steps"], quick["batch_size"])  # fmt: skip
+    assert (resolved["batch_32"]["steps"], resolved["batch_32"]["batch_size"]) == (700, 32)
+    assert resolved["batch_32"]["steps"] * 32 == quick["steps"] * quick["batch_size"]
+    assert resolved["steps_2800"]["steps"] == 2800
+    body = "axes: {s: [{name: long, steps: 2800}]}\ntrain: {quick: {steps: 500}}\n"
+    with pytest.raises(ConfigError, match=r"train\.quick\.steps: .*'long'"):
+        load_grid(grid_file(tmp_path, body))
+    with pytest.raises(ConfigError, match="steps"):
+        load_grid(grid_file(tmp_path, "axes: {s: [{name: none, steps: 0}]}\n"))
 
 
 def test_colour_jitter_rows_differ_from_their_plain_twins_in_that_switch_alone(

@@ -79,6 +79,10 @@ SWITCHES: dict[str, Callable[[Checker, Any, str], Any]] = {
     # A training-recipe switch, so that a row can differ from another in its augmentation alone
     # (e.g. `conv_bc_color`); `bench.training.trainer.TrainConfig.augment_color` documents it.
     "augment_color": _weight,  # a number >= 0; the trainer checks < 1 at planning time
+    # The schedule as a row switch, for recipe levers (the batch size against the step count):
+    # absolute values, the same at every profile, in place of the profile's own.
+    "steps": _positive_int,
+    "batch_size": _positive_int,
 }
 
 

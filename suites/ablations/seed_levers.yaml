@@ -9,6 +9,10 @@
 #
 #   perturbation-suite run suites/ablations/seed_levers.yaml           # every row, five seeds
 #   perturbation-suite run suites/ablations/seed_levers.yaml --only default,zero_out
+#   perturbation-suite run suites/ablations/seed_levers.yaml --only default,batch_32,steps_2800
+#
+# Measured: zero_out does not narrow the spread (SD 11.7 vs 13.7 points over seeds 0-4, mean
+# 70.8 vs 76.0 %; results/seed-levers). batch_32 and steps_2800 are not yet run.
 #
 # Cost on the 2-core CPU machine: a `quick` ARPS training took 4-13 minutes (docs/performance.md),
 # an in-domain evaluation (50 episodes) 1-2 minutes; ten ARPS trainings are one to two hours.
@@ -47,6 +51,12 @@ axes:
     # The action expert's output layer starts at zero (diffusion transformers' practice): early
     # updates shape the readout before they reach the features.
     - {name: zero_out, action_out_init: zero}
+    # Twice the windows per step in the same number of samples (quick: 16 x 1,400), so about the
+    # same time: a less noisy gradient with half the updates.
+    - {name: batch_32, batch_size: 32, steps: 700}
+    # Twice the schedule at the profile's batch (quick: 1,400 steps): twice the time; whether the
+    # seeds that stop early at 1,400 catch up.
+    - {name: steps_2800, steps: 2800}
 
 baselines:
   - {name: conv_bc, axis: reference, architecture: conv_bc, teacher: none}
