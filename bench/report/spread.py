@@ -70,20 +70,22 @@ def spread_p_value(rates: np.ndarray, reference: np.ndarray) -> float:
     return float(sps.levene(a, b, center="median").pvalue)
 
 
-def spread_frame(table: AblationTable, reference: str | None = None) -> pd.DataFrame:
-    """One line per (row with >= 2 seeds, spread column): per-seed rates, SD, episode noise,
-    the SD beyond episodes and the spread test against `reference` (the table's default row
-    unless named)."""
-    reference = reference or table.default_name
-    cells = table.seed_cells[table.seed_cells["n_valid"] > 0]
+def spread_frame(table: AblationTable) -> pd.DataFrame:
+    """One line per (row with >= 2 seeds, spread column): per-seed rates, the table's own mean
+    and SD over them, episode noise, the SD beyond episodes and the spread test against the
+    table's reference row (the default, or the `--against` row)."""
+    reference = table.default_name
+    seeds = table.seed_cells[table.seed_cells["n_valid"] > 0]
+    pooled = table.cells.set_index(["name", "group", "column"])
     lines = []
     for axis, name in _multi_seed_rows(table):
         for group, column, label in SPREAD_COLUMNS:
-            own = _seed_rates(cells, name, group, column)
+            own = _seed_rates(seeds, name, group, column)
             if len(own) < 2:
                 continue
-            ref = _seed_rates(cells, reference, group, column) if reference else own.iloc[:0]
-            lines.append(_spread_line(axis, name, label, own, ref, reference))
+            ref = _seed_rates(seeds, reference, group, column)
+            cell = pooled.loc[(name, group, column)]
+            lines.append(_spread_line(axis, name, label, own, cell, ref, reference))
     return pd.DataFrame(lines)
 
 
@@ -100,11 +102,13 @@ def _seed_rates(cells: pd.DataFrame, name: str, group: str, column: str) -> pd.D
 
 
 def _spread_line(
-    axis: str, name: str, label: str, own: pd.DataFrame, ref: pd.DataFrame, reference: str | None
+    axis: str, name: str, label: str, own: pd.DataFrame, cell: pd.Series, ref: pd.DataFrame,
+    reference: str | None,
 ) -> dict[str, object]:  # fmt: skip
-    """One line of the section: the formatted per-seed rates and the spread figures (in pp)."""
+    """One line of the section: the formatted per-seed rates and the spread figures (in pp);
+    mean and SD are the pooled cell's (`seed_mean`, `seed_sd`), those of its t interval."""
     rates = own["rate"].to_numpy(dtype=float)
-    sd = float(np.std(rates, ddof=1))
+    sd = float(cell["seed_sd"])
     noise = episode_noise_sd(rates, own["n_valid"].to_numpy())
     per_seed = ", ".join(
         f"{'-' if pd.isna(s) else int(s)}: {100 * r:.0f}"
@@ -118,7 +122,7 @@ def _spread_line(
         "Column": label,
         "Seeds": len(rates),
         "Per-seed %": per_seed,
-        "Mean": round(100 * float(rates.mean()), 1),
+        "Mean": round(100 * float(cell["seed_mean"]), 1),
         "SD (pp)": round(100 * sd, 1),
         "Episode noise (pp)": round(100 * noise, 1),
         "Beyond episodes (pp)": round(100 * excess_sd(sd, noise), 1),
