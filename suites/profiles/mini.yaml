@@ -1,8 +1,9 @@
 # mini: the scale meant to reach the success bar (>= 60 % in-domain on PickCube-v1 and
 # PushCube-v1) in about 45 minutes of training on the 2-core machine; on 300 demos per task at
 # 64 px it reaches 74 % PickCube and 98 % PushCube evaluated at `--replan 4` (README).
-# One torch thread: at these sizes a second intra-op thread made a step slower there (29.6 vs
-# 38.0 samples/s), so the second core is left to the orchestrator and evaluation.
+# Two torch threads: on the 2-core machine, with nothing else running, a step at two threads
+# makes 1.6x the samples/s of one (docs/performance.md); an earlier reading of "slower at two"
+# was taken beside five other processes. A grid sets each job's threads itself (cores / jobs).
 # 3000 steps x 32 windows at ~38 samples/s.
 # lr 1e-3: at 5e-4 x 1,200 steps a policy trained on two tasks fell to 30 % on PushCube where
 # the same network trained on PushCube alone reached 86 % (docs/models.md, "Two tasks at mini").
@@ -25,6 +26,6 @@ train:
   steps: 3000
   batch_size: 32
   lr: 1.0e-3
-  threads: 1
+  threads: 2
   ckpt_every: 100     # ~4 min of a one-core training here: a kill loses little (14 MB per save)
   log_every: 50
