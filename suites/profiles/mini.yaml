@@ -4,7 +4,7 @@
 # Two torch threads: on the 2-core machine, with nothing else running, a step at two threads
 # makes 1.6x the samples/s of one (docs/performance.md); an earlier reading of "slower at two"
 # was taken beside five other processes. A grid sets each job's threads itself (cores / jobs).
-# 3000 steps x 32 windows at ~38 samples/s.
+# 3000 steps x 32 windows at ~38 samples/s (one thread, a quiet day of 2026-12-16).
 # lr 1e-3: at 5e-4 x 1,200 steps a policy trained on two tasks fell to 30 % on PushCube where
 # the same network trained on PushCube alone reached 86 % (docs/models.md, "Two tasks at mini").
 description: Small ARPS policy (width 64, 4 video layers, l = 2) trained for ~45 minutes on 2 cores.
