@@ -13,8 +13,8 @@
 #
 # Measured (results/seed-levers, seeds 0-4 unless said): zero_out does not narrow the spread
 # (SD 11.7 vs 13.7 points, mean 70.8 vs 76.0 %); steps_2800 does (SD 4.2, mean 94.0 %: Welch
-# p = 0.040, Brown-Forsythe p = 0.047); batch_32 falls to 24 % on seed 0 (its other seeds and
-# conv_bc not run): at quick the recipe is limited by its number of updates.
+# p = 0.040, Brown-Forsythe p = 0.047); batch_32 falls to 24 % on seed 0 (its other seeds not
+# run): at quick the recipe is limited by its number of updates. conv_bc: SD 5.4, mean 88.8 %.
 #
 # Cost on the 2-core CPU machine: a `quick` ARPS training took 4-13 minutes (docs/performance.md),
 # an in-domain evaluation (50 episodes) 1-2 minutes; ten ARPS trainings are one to two hours.
