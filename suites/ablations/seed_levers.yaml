@@ -59,6 +59,13 @@ axes:
     # Twice the schedule at the profile's batch (quick: 1,400 steps): twice the time; whether the
     # seeds that stop early at 1,400 catch up.
     - {name: steps_2800, steps: 2800}
+    # Half the windows per step and twice the updates in the same number of samples: about the
+    # same time as the default (a step's cost is proportional to its windows at quick), with the
+    # updates of steps_2800.
+    - {name: batch_8, batch_size: 8, steps: 2800}
 
 baselines:
   - {name: conv_bc, axis: reference, architecture: conv_bc, teacher: none}
+  # conv BC on the recipe of batch_8, so that a recipe adopted for the ARPS family is measured for
+  # the reference too.
+  - {name: conv_bc_batch_8, axis: reference, architecture: conv_bc, teacher: none, batch_size: 8, steps: 2800}
