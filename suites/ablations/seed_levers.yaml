@@ -10,11 +10,14 @@
 #   perturbation-suite run suites/ablations/seed_levers.yaml           # every row, five seeds
 #   perturbation-suite run suites/ablations/seed_levers.yaml --only default,zero_out
 #   perturbation-suite run suites/ablations/seed_levers.yaml --only default,batch_32,steps_2800
+#   perturbation-suite run suites/ablations/seed_levers.yaml --only batch_8,conv_bc_batch_8,blind_batch_8
 #
 # Measured (results/seed-levers, seeds 0-4 unless said): zero_out does not narrow the spread
 # (SD 11.7 vs 13.7 points, mean 70.8 vs 76.0 %); steps_2800 does (SD 4.2, mean 94.0 %: Welch
 # p = 0.040, Brown-Forsythe p = 0.047); batch_32 falls to 24 % on seed 0 (its other seeds not
-# run): at quick the recipe is limited by its number of updates. conv_bc: SD 5.4, mean 88.8 %.
+# run): at quick the recipe is limited by its number of updates. batch_8 (the updates of
+# steps_2800 in the default's time): SD 8.6, mean 89.2 % (Welch p = 0.11 against the default).
+# conv_bc: SD 5.4, mean 88.8 %; conv_bc_batch_8: SD 3.2, mean 90.0 %; blind_batch_8: mean 20.8 %.
 #
 # Cost on the 2-core CPU machine: a `quick` ARPS training took 4-13 minutes (docs/performance.md),
 # an in-domain evaluation (50 episodes) 1-2 minutes; ten ARPS trainings are one to two hours.
@@ -66,6 +69,7 @@ axes:
 
 baselines:
   - {name: conv_bc, axis: reference, architecture: conv_bc, teacher: none}
-  # conv BC on the recipe of batch_8, so that a recipe adopted for the ARPS family is measured for
-  # the reference too.
+  # conv BC and its blind control on the recipe of batch_8, so that a recipe adopted for the ARPS
+  # family is measured for the references too.
   - {name: conv_bc_batch_8, axis: reference, architecture: conv_bc, teacher: none, batch_size: 8, steps: 2800}
+  - {name: blind_batch_8, axis: reference, architecture: conv_bc, blind: true, teacher: none, batch_size: 8, steps: 2800}
