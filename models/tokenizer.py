@@ -82,11 +82,17 @@ class DCTTokenizer(nn.Module):
 
     def encode_window(self, frames: torch.Tensor) -> torch.Tensor:
         """frames: uint8 [B, 9, 2, H, W, 3] (s0..s8) -> [B, 3, 128, C] (current, h=1, h=2)."""
-        x = to_unit_range(frames)
-        # The tokenizer is linear, so the mean of four frames' tokens is the tokens of their mean.
-        times = torch.stack([x[:, list(slots)].mean(dim=1) for slots in HORIZON_SLOTS], dim=1)
+        if frames.dtype != torch.uint8:
+            raise ValueError(f"frames: expected uint8 images, got {frames.dtype}")
+        # The tokenizer and the map to [-1, 1] are linear, so the mean of four frames' tokens is
+        # the tokens of their mean: average the raw frames over each latent time's contiguous
+        # slots first, then rescale 3 latent times rather than 9 frames (a tenth of a quick
+        # training step went to rescaling and gathering the nine frames).
+        x = frames.float()
+        times = torch.stack([x[:, s[0] : s[-1] + 1].mean(dim=1) for s in HORIZON_SLOTS], dim=1)
         b = times.shape[0]
-        return self.tokenize(times.flatten(0, 1)).view(b, len(HORIZON_SLOTS), TOKENS_PER_TIME, -1)
+        times = times.flatten(0, 1) / 127.5 - 1.0
+        return self.tokenize(times).view(b, len(HORIZON_SLOTS), TOKENS_PER_TIME, -1)
 
 
 def to_unit_range(frames: torch.Tensor) -> torch.Tensor:

@@ -277,8 +277,9 @@ def test_shipped_seed_lever_grid_compares_spreads_over_five_seeds() -> None:
 
 def test_a_row_sets_its_own_schedule(tmp_path: Path) -> None:
     """`steps` and `batch_size` are row switches (the seed levers' batch-against-steps rows):
-    the resolved training config of the row has them in place of the profile's, the other rows
-    keep the profile's, and a grid-wide `train:` entry may not set them as well."""
+    the resolved training config of the row has them in place of the recipe its defaults pin
+    (16 x 1,400, the profile the levers were measured against) and of the profile's, the other
+    rows keep the defaults', and a grid-wide `train:` entry may not set them as well."""
     from bench.orchestrate.runners import HarnessBackend
     from bench.training.profiles import load_profile
 
@@ -286,12 +287,14 @@ def test_a_row_sets_its_own_schedule(tmp_path: Path) -> None:
     rows = {r.name: r for r in grid.selected_rows("quick")}
     backend, quick = HarnessBackend(), load_profile("quick")["train"]
     resolved = {name: backend.resolve_train("quick", {**rows[name].config, "seed": 0})[0]
-                for name in ("default", "batch_32", "steps_2800")}  # fmt: skip
-    assert (resolved["default"]["steps"], resolved["default"]["batch_size"]) == (
-        quick["steps"], quick["batch_size"])  # fmt: skip
+                for name in ("default", "conv_bc", "batch_32", "steps_2800")}  # fmt: skip
+    for name in ("default", "conv_bc"):
+        assert (resolved[name]["steps"], resolved[name]["batch_size"]) == (1400, 16)
     assert (resolved["batch_32"]["steps"], resolved["batch_32"]["batch_size"]) == (700, 32)
-    assert resolved["batch_32"]["steps"] * 32 == quick["steps"] * quick["batch_size"]
-    assert resolved["steps_2800"]["steps"] == 2800
+    assert resolved["batch_32"]["steps"] * 32 == 1400 * 16
+    # The profile adopted the steps_2800 recipe.
+    assert (resolved["steps_2800"]["steps"], resolved["steps_2800"]["batch_size"]) == (
+        quick["steps"], quick["batch_size"])  # fmt: skip
     body = "axes: {s: [{name: long, steps: 2800}]}\ntrain: {quick: {steps: 500}}\n"
     with pytest.raises(ConfigError, match=r"train\.quick\.steps: .*'long'"):
         load_grid(grid_file(tmp_path, body))

@@ -42,6 +42,11 @@ eval:
   clean_arm: false
 
 defaults:
+  # The recipe the levers were measured against: 16 windows x 1,400 steps, the quick profile
+  # of 2026-12-17/18. Pinned here so that the rows keep their meaning now that the profile
+  # trains 2,800 steps (the steps_2800 row, adopted from this grid's evidence).
+  steps: 1400
+  batch_size: 16
   interface: arps
   teacher: jepa-mini
   num_state_tokens: 32

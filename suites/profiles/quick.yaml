@@ -1,10 +1,14 @@
-# quick: one policy in about five minutes on one core. The README's `train --profile quick` on
-# 100 PushCube demonstrations at 64 px reaches the issue bar (>= 60 % in-domain) with it; the
-# ablation grid trains its rows at this scale with the budget its grid file sets (`train:`).
+# quick: one ARPS policy in 8-9 minutes on one core of a fast day (up to about 25 on a slow one).
+# The README's `train --profile quick` on 100 PushCube demonstrations at 64 px reaches the issue
+# bar (>= 60 % in-domain) with it; the ablation grid trains its rows at this scale with the budget
+# its grid file sets (`train:`).
 # Two video layers (l = 1): at width 32 the video objective over 2 x 128 future tokens is most
 # of a step's cost, and two layers at 1,400-1,500 steps learned more in the same time than four
 # layers at 1,000 (docs/models.md, "Why the policies were blind").
-description: Tiny ARPS policy (width 32, 2 video layers, l = 1), 1,400 steps of 16 windows.
+# 2,800 steps of 16 windows: at 1,400 the ARPS default's seeds spread 62-92 % in-domain (SD 13.7
+# over five seeds), at 2,800 88-98 % (SD 4.2, mean 94.0); the same budget for every family
+# (suites/ablations/seed_levers.yaml, docs/models.md, "Training seeds").
+description: Tiny ARPS policy (width 32, 2 video layers, l = 1), 2,800 steps of 16 windows.
 model:
   width: 32
   head_dim: 16
@@ -20,7 +24,7 @@ model:
   action_layers: 3
   text_dim: 128
 train:
-  steps: 1400
+  steps: 2800
   batch_size: 16
   lr: 1.0e-3
   threads: 1
