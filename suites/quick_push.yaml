@@ -1,7 +1,7 @@
 # The embedded default of `make ablation-table`: PushCube-v1 alone at 64 px, 50 in-domain episodes
 # and 10 perturbed variants per category (levels 2 and 4, 5 variants each: 70 perturbed episodes),
 # sized so that a table row's Total can detect a 25-point paired difference from the default
-# within the 30 minutes of the embedded run. One task: at the quick training budget every learned
+# within the 35 minutes of the embedded run. One task: at the quick training budget every learned
 # policy (the plain conv BC included) is at its floor on PickCube-v1 (docs/overview.md, "The embedded
 # default"), so its episodes would spend half of the evaluation time and show no difference.
 # suites/quick.yaml (two tasks, one level) is the small suite of the tests and smoke runs.

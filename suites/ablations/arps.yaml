@@ -26,13 +26,14 @@ demos:
   workers: 2
 
 # The rows a profile runs when `--only` is not given (`--only all` runs every row). The embedded
-# default (`make ablation-table`: quick profile, suites/quick_push.yaml, at most 35 minutes on
+# default (`make ablation-table`: quick profile, suites/quick_push.yaml, sized for 35 minutes on
 # two cores) chooses seeds over rows: three seeds each of the ARPS default, the plain conv BC and
-# its blind control, and the scripted oracle. Each more ARPS-family row (fast_wam, an ablation)
-# costs three trainings, about 15 more minutes on two cores: `--only default,fast_wam,conv_bc,
-# blind,oracle` adds the Fast-WAM-style baseline. Fewer steps per row left every row at the
-# blind control's level (docs/journal/2026-12-16-policies-see.md). mini and paper run the whole
-# grid.
+# its blind control, and the scripted oracle (28 min 43 s from a clean clone at 0fb61bf on an
+# Intel Xeon host; ARPS trainings 9-10 min each there, about 2.5x that on the AMD EPYC host).
+# Each more ARPS-family row (fast_wam, an ablation) costs three trainings, about 15 more minutes
+# on two cores: `--only default,fast_wam,conv_bc,blind,oracle` adds the Fast-WAM-style baseline.
+# Fewer steps per row left every row at the blind control's level
+# (docs/journal/2026-12-16-policies-see.md). mini and paper run the whole grid.
 rows:
   quick: [default, conv_bc, blind, oracle]
 

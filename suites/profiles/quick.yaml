@@ -1,4 +1,5 @@
-# quick: one ARPS policy in 8-9 minutes on one core of a fast day (up to about 25 on a slow one).
+# quick: one ARPS policy in 9-10 minutes on one core of an Intel Xeon host of the 2-core machine
+# (22-23 on its AMD EPYC host).
 # The README's `train --profile quick` on 100 PushCube demonstrations at 64 px reaches the issue
 # bar (>= 60 % in-domain) with it; the ablation grid trains its rows at this scale with the budget
 # its grid file sets (`train:`).
