@@ -44,7 +44,8 @@ eval:
 defaults:
   # The recipe the levers were measured against: 16 windows x 1,400 steps, the quick profile
   # of 2026-12-17/18. Pinned here so that the rows keep their meaning now that the profile
-  # trains 2,800 steps (the steps_2800 row, adopted from this grid's evidence).
+  # trains 2,800 steps (the steps_2800 row, adopted from this grid's evidence). The pin holds
+  # at every profile: this grid studies the quick recipe.
   steps: 1400
   batch_size: 16
   interface: arps

@@ -1,7 +1,7 @@
 # quick: one ARPS policy in 9-10 minutes on one core of an Intel Xeon host of the 2-core machine
 # (22-23 on its AMD EPYC host).
-# The README's `train --profile quick` on 100 PushCube demonstrations at 64 px reaches the issue
-# bar (>= 60 % in-domain) with it; the ablation grid trains its rows at this scale with the budget
+# `train --profile quick` (docs/models.md, "Training") on 100 PushCube demonstrations at 64 px
+# reaches >= 60 % in-domain with it; the ablation grid trains its rows at this scale with the budget
 # its grid file sets (`train:`).
 # Two video layers (l = 1): at width 32 the video objective over 2 x 128 future tokens is most
 # of a step's cost, and two layers at 1,400-1,500 steps learned more in the same time than four
