@@ -15,7 +15,7 @@ demos:
   episodes_per_task: {quick: 2}   # scripted-expert demonstrations per task, shared by every row
   workers: 1
 
-# In place of the quick profile's 1,400 steps: enough to run every stage, not to learn.
+# In place of the quick profile's 2,800 steps: enough to run every stage, not to learn.
 train:
   quick: {steps: 30, snapshot_every: 0}
 
