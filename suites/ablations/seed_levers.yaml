@@ -62,11 +62,11 @@ axes:
     # The action expert's output layer starts at zero (diffusion transformers' practice): early
     # updates shape the readout before they reach the features.
     - {name: zero_out, action_out_init: zero}
-    # Twice the windows per step in the same number of samples (quick: 16 x 1,400), so about the
+    # Twice the windows per step in the same number of samples (the pinned 16 x 1,400), so about the
     # same time: a less noisy gradient with half the updates.
     - {name: batch_32, batch_size: 32, steps: 700}
-    # Twice the schedule at the profile's batch (quick: 1,400 steps): twice the time; whether the
-    # seeds that stop early at 1,400 catch up.
+    # Twice the schedule at the pinned batch of 16 (1,400 steps): twice the time; whether the
+    # seeds that stop early at 1,400 catch up. The quick profile since adopted it.
     - {name: steps_2800, steps: 2800}
     # Half the windows per step and twice the updates in the same number of samples: about the
     # same time as the default (a step's cost is proportional to its windows at quick), with the
