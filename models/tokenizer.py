@@ -23,7 +23,7 @@ from torch import nn
 
 from models.config import GRID_COLS_PER_VIEW, GRID_ROWS, NUM_VIEWS, TOKENS_PER_TIME
 
-HORIZON_SLOTS = ((0,), (1, 2, 3, 4), (5, 6, 7, 8))  # sample slots of each latent time
+HORIZON_SLOTS = (slice(0, 1), slice(1, 5), slice(5, 9))  # sample slots s0 | s1..s4 | s5..s8
 
 
 def dct_basis(size: int, keep: int) -> torch.Tensor:
@@ -82,21 +82,28 @@ class DCTTokenizer(nn.Module):
 
     def encode_window(self, frames: torch.Tensor) -> torch.Tensor:
         """frames: uint8 [B, 9, 2, H, W, 3] (s0..s8) -> [B, 3, 128, C] (current, h=1, h=2)."""
-        if frames.dtype != torch.uint8:
-            raise ValueError(f"frames: expected uint8 images, got {frames.dtype}")
         # The tokenizer and the map to [-1, 1] are linear, so the mean of four frames' tokens is
-        # the tokens of their mean: average the raw frames over each latent time's contiguous
-        # slots first, then rescale 3 latent times rather than 9 frames (a tenth of a quick
-        # training step went to rescaling and gathering the nine frames).
-        x = frames.float()
-        times = torch.stack([x[:, s[0] : s[-1] + 1].mean(dim=1) for s in HORIZON_SLOTS], dim=1)
+        # the tokens of their mean: average the raw frames over each latent time's slots first,
+        # then rescale 3 latent times rather than 9 frames (a tenth of a quick training step
+        # went to rescaling and gathering the nine frames).
+        x = _require_uint8(frames).float()
+        times = torch.stack([x[:, slots].mean(dim=1) for slots in HORIZON_SLOTS], dim=1)
         b = times.shape[0]
-        times = times.flatten(0, 1) / 127.5 - 1.0
+        times = pixels_to_unit(times.flatten(0, 1))
         return self.tokenize(times).view(b, len(HORIZON_SLOTS), TOKENS_PER_TIME, -1)
 
 
 def to_unit_range(frames: torch.Tensor) -> torch.Tensor:
     """uint8 [0, 255] -> float [-1, 1]."""
+    return pixels_to_unit(_require_uint8(frames).float())
+
+
+def pixels_to_unit(pixels: torch.Tensor) -> torch.Tensor:
+    """Float pixel values in [0, 255] (e.g. a mean of frames) -> [-1, 1]."""
+    return pixels / 127.5 - 1.0
+
+
+def _require_uint8(frames: torch.Tensor) -> torch.Tensor:
     if frames.dtype != torch.uint8:
         raise ValueError(f"frames: expected uint8 images, got {frames.dtype}")
-    return frames.float() / 127.5 - 1.0
+    return frames
