@@ -34,6 +34,7 @@ from bench.report.table import (
     tidy_frame,
 )
 from bench.report.table_model import DEFAULT_ROW
+from bench.report.verdicts import verdict_frame, verdict_markdown
 from bench.store import Store
 
 # -- writing -------------------------------------------------------------------------------------
@@ -147,6 +148,8 @@ class WrittenTable:
     plots: list[Path]
     seeds_csv: Path | None = None
     """ablation_seeds.csv: every run's (training seed's) own cells."""
+    verdicts: list[Path] | None = None
+    """With --reference: ablation_reference.{md,csv}, our Δ beside the report's with verdicts."""
 
 
 def write_table(
@@ -230,12 +233,23 @@ def write_table(
     atomic_write_text(paths.latex, "\n\n".join(tex) + "\n")
     atomic_write_text(paths.csv, tidy_frame(table, reference).to_csv(index=False))
     atomic_write_text(paths.seeds_csv, seeds_frame(table).to_csv(index=False))
+    if reference and table.default_name == DEFAULT_ROW:
+        paths.verdicts = write_verdicts(table, out)
     paths.plots = [
         plot_categories(table, out / "ablation_categories.png"),
         plot_levels(table, out / "ablation_levels.png"),
         plot_forest(table, out / "ablation_forest.png"),
     ]
     return paths
+
+
+def write_verdicts(table: AblationTable, out: Path) -> list[Path]:
+    """`<out>/ablation_reference.{md,csv}`: every report row's Δ beside ours, with verdicts."""
+    frame = verdict_frame(table)
+    md, csv = out / "ablation_reference.md", out / "ablation_reference.csv"
+    atomic_write_text(md, "\n".join(verdict_markdown(table, frame)))
+    atomic_write_text(csv, frame.to_csv(index=False))
+    return [md, csv]
 
 
 @dataclass
@@ -260,7 +274,7 @@ class TableReport:
             lines += markdown_table(ref).splitlines()
         lines += [f"note: {n}" for n in self.table.notes]
         w = self.written
-        files = (w.markdown, w.csv, w.seeds_csv, w.latex, *w.plots)
+        files = (w.markdown, w.csv, w.seeds_csv, w.latex, *(w.verdicts or []), *w.plots)
         lines += ["wrote " + ", ".join(str(p) for p in files if p is not None)]
         return lines
 

@@ -1,0 +1,302 @@
+"""Our ablation deltas beside the ARPS report's, row by row, with a verdict computed by the code.
+
+For every ablation row of the report (Tables 4 and 9, and the Fast-WAM baseline of Table 3) the
+comparison gives:
+
+- the report's Δ: the published row minus the published default, in percentage points, for the
+  LIBERO in-domain average, the LIBERO-Plus Total and each LIBERO-Plus category;
+- our Δ: the table's own Δ vs the `default` row (the difference of per-seed means with Welch's
+  interval and p when both rows have seeds, else the paired comparison of checkpoints), for
+  in-domain, Total and each category;
+- a verdict per measure: `agrees` (same sign, p < 0.05), `opposite` (other sign, p < 0.05),
+  `not resolved` (p >= 0.05; with the smallest difference this table's seeds detect at 80 %
+  power), `not run` (no row of ours stands in for the report row) or `no report figure`;
+- the limits of the reading that the code can see: a row that evaluated the default's own
+  checkpoints (its switches resolve to the default's training job at this profile), a teacher
+  trained offline on the suite's own demonstrations in place of a pretrained one, one task,
+  one seed per row.
+
+The published figures are LIBERO / LIBERO-Plus results of the report, never measurements of
+this project; the verdict says whether our measurement on this suite moves the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from bench.core import stats
+from bench.report.reference import (
+    BASELINE_ROWS,
+    REFERENCE_LABEL,
+    ROW_ORDER,
+    TEACHER_ALIASES,
+    PublishedRow,
+    load_reference,
+    published_row_name,
+)
+from bench.report.table_model import AVERAGE, DEFAULT_ROW, TOTAL, AblationTable
+
+AGREES, OPPOSITE, NOT_RESOLVED = "agrees", "opposite", "not resolved"
+NOT_RUN, NO_FIGURE = "not run", "no report figure"
+BUILT_IN = ("expert", "random")  # policies that are no checkpoint of a row
+POWER = 0.8  # the power of the detectable difference a `not resolved` verdict states
+
+VERDICT_LEGEND = (
+    "Report Δ: the published row minus the published ARPS default, in points (LIBERO in-domain "
+    "average; LIBERO-Plus Total and categories). Ours: the row minus our `default` row on this "
+    "suite, with its 95 % interval and p (Welch over per-seed rates with s=kvk; a paired "
+    "comparison of checkpoints with ckpt). Verdict: agrees = same sign and p < 0.05; opposite = "
+    "other sign and p < 0.05; not resolved = p ≥ 0.05, with the smallest difference the rows' "
+    "seeds detect (80 % power, two-sided α = 0.05, the table's pooled between-seed SD)."
+)
+
+MEASURES = (("in_domain", AVERAGE, "in-domain"), ("perturbed", TOTAL, "Total"))
+"""(group, column, label) of the two headline measures: ours in-domain beside the report's
+LIBERO average, ours Total beside its LIBERO-Plus Total."""
+
+
+@dataclass(frozen=True)
+class OurDelta:
+    """One Δ of our table (fractions) and the test behind it."""
+
+    delta: float
+    low: float
+    high: float
+    p_value: float
+    test: str
+    seeds: str
+
+
+def verdict_of(report_delta: float | None, ours: OurDelta | None) -> str:
+    """`agrees`, `opposite`, `not resolved`, `not run` or `no report figure`."""
+    if ours is None:
+        return NOT_RUN
+    if report_delta is None:
+        return NO_FIGURE
+    if not np.isfinite(ours.p_value) or ours.p_value >= stats.ALPHA:
+        return NOT_RESOLVED
+    if report_delta == 0:
+        return OPPOSITE  # the report saw no change; ours is a resolved change
+    return AGREES if np.sign(report_delta) == np.sign(ours.delta) else OPPOSITE
+
+
+def _report_value(row: PublishedRow, group: str, column: str) -> float | None:
+    if group == "in_domain":
+        return row.in_domain_average if column == AVERAGE else None
+    return row.total if column == TOTAL else row.categories.get(column)
+
+
+def report_delta(
+    reference: dict[str, PublishedRow], key: str, group: str, column: str
+) -> float | None:
+    """The report's Δ of row `key` vs its default, in points, or None without both figures."""
+    row, default = reference.get(key), reference.get(DEFAULT_ROW)
+    if row is None or default is None:
+        return None
+    mine, base = _report_value(row, group, column), _report_value(default, group, column)
+    return None if mine is None or base is None else round(mine - base, 1)
+
+
+def _our_rows(table: AblationTable) -> dict[str, str]:
+    """Report row -> our first row that stands in for it (see bench.report.reference)."""
+    out: dict[str, str] = {}
+    for name in table.rows["name"]:
+        key = published_row_name(name)
+        if key is not None and key != DEFAULT_ROW and key not in out:
+            out[key] = name
+    return out
+
+
+def our_delta(table: AblationTable, name: str, group: str, column: str) -> OurDelta | None:
+    """The Δ vs default the table shows for one cell, or None where it has none."""
+    d = table.deltas
+    if d.empty:
+        return None
+    hit = d[(d["name"] == name) & (d["group"] == group) & (d["column"] == column)]
+    if hit.empty or pd.isna(hit["delta"].iloc[0]):
+        return None
+    line = hit.iloc[0]
+    seeded = line["test"] == "welch"
+    seeds = f"s={int(line['n_seeds'])}v{int(line['n_seeds_reference'])}" if seeded else "ckpt"
+    return OurDelta(float(line["delta"]), float(line["delta_ci_low"]),
+                    float(line["delta_ci_high"]), float(line["p_value"]), str(line["test"]),
+                    seeds)  # fmt: skip
+
+
+def detectable_difference(table: AblationTable, name: str, group: str, column: str) -> float:
+    """Smallest difference (fraction) the seed-level test of `name` vs default detects with
+    POWER at the pooled between-seed SD of the table's rows with >= 2 seeds; NaN when the rows
+    have fewer than two seeds or the seeds agree exactly."""
+    cells = table.cells[(table.cells["group"] == group) & (table.cells["column"] == column)]
+    seeded = cells[cells["n_seeds"] >= 2]
+    mine = cells[cells["name"].isin([name, table.default_name])]
+    if seeded.empty or mine.empty or mine["n_seeds"].min() < 2:
+        return float("nan")
+    dof = float((seeded["n_seeds"] - 1).sum())
+    pooled = float(np.sqrt(((seeded["n_seeds"] - 1) * seeded["seed_sd"] ** 2).sum() / dof))
+    k = float(mine["n_seeds"].min())
+    return float(stats.detectable_two_sample_difference(pooled, k, stats.ALPHA, POWER))
+
+
+def _same_checkpoint_as_default(table: AblationTable, name: str) -> bool:
+    """Whether every seed of `name` evaluated the default's own checkpoint (the grid runs an
+    identical training job once, e.g. layer_1 where the default's middle layer is layer 1)."""
+    runs = table.runs[table.runs["policy"].notna() & ~table.runs["policy"].isin(BUILT_IN)]
+    mine = runs[runs["name"] == name].set_index("seed")["policy"]
+    base = runs[runs["name"] == table.default_name].set_index("seed")["policy"]
+    shared = [s for s in mine.index if s in base.index]
+    return bool(shared) and all(mine[s] == base[s] for s in shared)
+
+
+def row_limits(table: AblationTable, key: str, name: str | None) -> list[str]:
+    """What limits the reading of one report row here, as far as the table shows it."""
+    if name is None:
+        return []
+    limits: list[str] = []
+    teacher = name.removeprefix("teacher_") if name.startswith("teacher_") else None
+    if teacher is not None and teacher.endswith("-mini") and teacher in TEACHER_ALIASES:
+        limits.append(
+            f"`{teacher}` is a small teacher trained offline on this suite's own demonstrations "
+            f"in place of the pretrained {TEACHER_ALIASES[teacher]}: it tests the mechanism, "
+            "not the report's claim about that teacher"
+        )
+    if table.default_name is not None and _same_checkpoint_as_default(table, name):
+        limits.append(
+            "it evaluates the default's own checkpoints (at this profile its switches resolve "
+            "to the default's training job): its Δ is not an effect of the switch"
+        )
+    if key in BASELINE_ROWS:
+        limits.append("a baseline of the report's Table 3, not an ablation of its Table 4")
+    return limits
+
+
+def table_limits(table: AblationTable) -> list[str]:
+    """Limits of every row's reading: tasks, seeds, the teacher every row shares."""
+    tasks = "one task" if len(table.tasks) == 1 else f"{len(table.tasks)} tasks"
+    out = [f"{tasks} ({', '.join(table.tasks)}) against LIBERO's 40 tasks and LIBERO-Plus' 10,030 "
+           "variants"]  # fmt: skip
+    seeds = table.rows.loc[table.rows["name"] != "oracle", "n_runs"]
+    if not seeds.empty and int(seeds.min()) < 2:
+        out.append("a row with one training seed is compared as a checkpoint (ckpt), which says "
+                   "nothing about its configuration")  # fmt: skip
+    if "default" in set(table.rows["name"]):
+        out.append("the default's teacher is the offline `jepa-mini` where the report's is the "
+                   "pretrained V-JEPA2")  # fmt: skip
+    return out
+
+
+def verdict_frame(table: AblationTable) -> pd.DataFrame:
+    """One tidy line per report row and measure (in-domain, Total, each category)."""
+    reference, ours = load_reference(), _our_rows(table)
+    measures = [*MEASURES, *(("perturbed", c, c) for c in table.categories)]
+    lines = []
+    for key in ROW_ORDER:
+        if key == DEFAULT_ROW:
+            continue
+        name = ours.get(key)
+        limits = "; ".join(row_limits(table, key, name))
+        for group, column, label in measures:
+            theirs = report_delta(reference, key, group, column)
+            mine = our_delta(table, name, group, column) if name else None
+            verdict = verdict_of(theirs, mine)
+            detect = detectable_difference(table, name, group, column) if name else np.nan
+            lines.append({
+                "report_row": key, "row": name, "measure": label, "group": group,
+                "column": column, "report_delta": theirs,
+                "delta": None if mine is None else 100 * mine.delta,
+                "ci_low": None if mine is None else 100 * mine.low,
+                "ci_high": None if mine is None else 100 * mine.high,
+                "p_value": None if mine is None else mine.p_value,
+                "test": None if mine is None else mine.test,
+                "seeds": None if mine is None else mine.seeds,
+                "verdict": verdict,
+                "detectable": None if not np.isfinite(detect) else 100 * detect,
+                "limits": limits,
+            })  # fmt: skip
+    return pd.DataFrame(lines)
+
+
+def _pp(value: float | None) -> str:
+    return "—" if value is None or pd.isna(value) else f"{value:+.1f}"
+
+
+def _ours_text(line: pd.Series) -> str:
+    if line["delta"] is None or pd.isna(line["delta"]):
+        return "—"
+    return (f"{line['delta']:+.1f} [{line['ci_low']:+.1f}, {line['ci_high']:+.1f}] "
+            f"p={line['p_value']:.2g} {line['seeds']}")  # fmt: skip
+
+
+def _verdict_text(line: pd.Series) -> str:
+    if line["verdict"] == NOT_RESOLVED and line["detectable"] is not None \
+            and not pd.isna(line["detectable"]):  # fmt: skip
+        return f"not resolved (detects ±{line['detectable']:.1f})"
+    return str(line["verdict"])
+
+
+def headline_frame(verdicts: pd.DataFrame) -> pd.DataFrame:
+    """The display table: one line per report row, in-domain and Total side by side."""
+    out = []
+    for key, part in verdicts.groupby("report_row", sort=False):
+        by = {m: part[part["measure"] == m].iloc[0] for _, _, m in MEASURES}
+        first = by["in-domain"]
+        out.append({
+            "Report row": key,
+            "Our row": "—" if pd.isna(first["row"]) else first["row"],
+            "Report Δ LIBERO avg": _pp(first["report_delta"]),
+            "Ours Δ in-domain": _ours_text(first),
+            "Verdict (in-domain)": _verdict_text(first),
+            "Report Δ LIBERO-Plus Total": _pp(by["Total"]["report_delta"]),
+            "Ours Δ Total": _ours_text(by["Total"]),
+            "Verdict (Total)": _verdict_text(by["Total"]),
+        })  # fmt: skip
+    return pd.DataFrame(out)
+
+
+def category_frame(verdicts: pd.DataFrame, categories: list[str]) -> pd.DataFrame:
+    """Per report row (that we ran) and category: the report's Δ, ours and the verdict."""
+    ran = verdicts[verdicts["row"].notna() & verdicts["measure"].isin(categories)]
+    return pd.DataFrame({
+        "Report row": ran["report_row"],
+        "Category": ran["measure"],
+        "Report Δ": [_pp(v) for v in ran["report_delta"]],
+        "Ours Δ": [_ours_text(line) for _, line in ran.iterrows()],
+        "Verdict": [_verdict_text(line) for _, line in ran.iterrows()],
+    })  # fmt: skip
+
+
+def tally(verdicts: pd.DataFrame, measure: str) -> str:
+    """`3 agrees, 1 opposite, 9 not resolved, ...`: the verdicts of one measure."""
+    counts = verdicts.loc[verdicts["measure"] == measure, "verdict"].value_counts()
+    order = (AGREES, OPPOSITE, NOT_RESOLVED, NOT_RUN, NO_FIGURE)
+    return ", ".join(f"{counts[v]} {v}" for v in order if v in counts)
+
+
+def verdict_markdown(table: AblationTable, verdicts: pd.DataFrame) -> list[str]:
+    """The Markdown page of the comparison (ablation_reference.md), as lines."""
+    from bench.report.markdown import markdown_table
+
+    rows = verdicts["report_row"].nunique()
+    md = [f"# Against the ARPS report, row by row ({table.suite_label})", "", VERDICT_LEGEND, "",
+          f"Report figures: {REFERENCE_LABEL}.", ""]  # fmt: skip
+    md += [
+        f"- {label} over {rows} report rows: {tally(verdicts, label)}" for _, _, label in MEASURES
+    ]
+    md += ["", "## In-domain and Total", "", markdown_table(headline_frame(verdicts)), "",
+           "## What limits the reading", ""]  # fmt: skip
+    md += [f"- every row: {limit}" for limit in table_limits(table)]
+    missing = [
+        k for k, part in verdicts.groupby("report_row", sort=False) if part["row"].isna().all()
+    ]
+    if missing:
+        md.append(f"- not run here: {', '.join(missing)}")
+    for key, part in verdicts.groupby("report_row", sort=False):
+        if part["row"].notna().any() and part["limits"].iloc[0]:
+            md.append(f"- {key}: {part['limits'].iloc[0]}")
+    cats = category_frame(verdicts, table.categories)
+    if not cats.empty:
+        md += ["", "## Per category", "", markdown_table(cats)]
+    return md + [""]

@@ -1,0 +1,132 @@
+"""Our Δ beside the ARPS report's, with a verdict per report row (bench.report.verdicts).
+
+The store holds known outcomes per training seed; the expected Δ and p come from scipy's Welch
+test on the per-seed rates and the report's Δ from the project's copy of the report's figures,
+never from the code under test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.stats import ttest_ind
+from synthetic_store import fill_seeds, rate_string, records
+
+from bench.report.output import make_table
+from bench.report.reference import ROW_ORDER, load_reference
+from bench.report.table import build_table
+from bench.report.verdicts import (
+    AGREES,
+    NOT_RESOLVED,
+    NOT_RUN,
+    OPPOSITE,
+    OurDelta,
+    verdict_frame,
+    verdict_of,
+)
+from bench.store import Store
+
+N = 20  # episodes per cell and seed
+# Per row: seed -> (in-domain successes, camera successes) of N each.
+ROWS = {
+    "default": {0: (18, 14), 1: (19, 15), 2: (18, 13)},
+    "teacher_none": {0: (4, 2), 1: (5, 3), 2: (3, 2)},  # far below: agrees with the report
+    "states_16": {0: (17, 12), 1: (19, 16), 2: (18, 14)},  # level: not resolved
+    "layer_30": {0: (18, 20), 1: (19, 19), 2: (18, 20)},  # Total above: opposite
+}
+AXES = {"default": "default", "teacher_none": "teacher", "states_16": "state_capacity",
+        "layer_30": "extraction_layer"}  # fmt: skip
+
+
+def cells(in_dom: int, camera: int) -> dict:
+    return {
+        ("A", "in_domain", 0, "perturbed"): rate_string(in_dom, N),
+        ("A", "camera", 3, "perturbed"): rate_string(camera, N),
+        ("A", "camera", 3, "clean"): rate_string(N, N),
+    }
+
+
+@pytest.fixture
+def table(tmp_path):
+    store = Store(tmp_path / "results")
+    rows = {name: (AXES[name], {s: cells(*k) for s, k in seeds.items()})
+            for name, seeds in ROWS.items()}  # fmt: skip
+    fill_seeds(store, rows)
+    return build_table(store)
+
+
+def welch(name: str, index: int) -> tuple[float, float]:
+    """Expected Δ (points) and Welch p of row `name` vs default on measure `index`."""
+    mine = [v[index] / N for v in ROWS[name].values()]
+    base = [v[index] / N for v in ROWS["default"].values()]
+    return 100 * (np.mean(mine) - np.mean(base)), float(ttest_ind(mine, base, equal_var=False)[1])
+
+
+def line(frame: pd.DataFrame, key: str, measure: str) -> pd.Series:
+    return frame[(frame["report_row"] == key) & (frame["measure"] == measure)].iloc[0]
+
+
+def test_verdict_rules():
+    ours = OurDelta(-0.3, -0.4, -0.2, 0.01, "welch", "s=3v3")
+    assert verdict_of(-63.3, ours) == AGREES
+    assert verdict_of(+5.0, ours) == OPPOSITE
+    assert verdict_of(-63.3, OurDelta(-0.3, -0.9, 0.3, 0.2, "welch", "s=3v3")) == NOT_RESOLVED
+    assert verdict_of(-63.3, None) == NOT_RUN
+
+
+def test_every_report_row_gets_the_reports_delta_ours_and_a_verdict(table):
+    frame = verdict_frame(table)
+    published = load_reference()
+    assert set(frame["report_row"]) == set(ROW_ORDER) - {"default"}
+    none_total = line(frame, "teacher_none", "Total")
+    expected_report = round(published["teacher_none"].total - published["default"].total, 1)
+    assert none_total["report_delta"] == expected_report == -63.3
+    d, p = welch("teacher_none", 1)
+    assert none_total["delta"] == pytest.approx(d) and none_total["p_value"] == pytest.approx(p)
+    assert none_total["verdict"] == AGREES and none_total["seeds"] == "s=3v3"
+    d, p = welch("teacher_none", 0)
+    in_dom = line(frame, "teacher_none", "in-domain")
+    assert in_dom["delta"] == pytest.approx(d) and in_dom["verdict"] == AGREES
+    assert line(frame, "states_16", "Total")["verdict"] == NOT_RESOLVED
+    assert line(frame, "states_16", "Total")["detectable"] > 0
+    assert line(frame, "layer_30", "Total")["verdict"] == OPPOSITE  # report: -10.6, ours above
+    assert line(frame, "present_only", "Total")["verdict"] == NOT_RUN
+    camera = line(frame, "teacher_none", "camera")
+    assert camera["report_delta"] == round(
+        published["teacher_none"].categories["camera"] - published["default"].categories["camera"],
+        1,
+    )
+
+
+def test_table_reference_writes_the_comparison(tmp_path, table):
+    store = Store(tmp_path / "results")  # the fixture's store, reopened by make_table
+    store.close()
+    report = make_table(tmp_path / "results", tmp_path / "out", reference=True)
+    assert report.written.verdicts is not None
+    md = (tmp_path / "out" / "ablation_reference.md").read_text()
+    assert "| teacher_none | teacher_none | -7.3 |" in md and "-63.3" in md
+    assert "not run here: " in md and "present_only" in md
+    csv = pd.read_csv(tmp_path / "out" / "ablation_reference.csv")
+    assert set(csv["verdict"]) >= {AGREES, OPPOSITE, NOT_RESOLVED, NOT_RUN}
+    assert len(csv) == (len(ROW_ORDER) - 1) * 3  # in-domain, Total, camera per report row
+
+
+def test_without_reference_no_comparison_is_written(tmp_path, table):
+    report = make_table(tmp_path / "results", tmp_path / "out")
+    assert report.written.verdicts is None
+    assert not (tmp_path / "out" / "ablation_reference.md").exists()
+
+
+def test_a_row_on_the_defaults_checkpoints_says_so(tmp_path):
+    store = Store(tmp_path / "results")
+    for name in ("default", "layer_1", "states_16"):
+        for seed in (0, 1):
+            ckpt = f"runs/train/{'states_16' if name == 'states_16' else 'default'}_s{seed}-k"
+            config = {"axis": AXES.get(name, "extraction_layer"), "row": name, "seed": seed}
+            run = store.ensure_run(name, config, ckpt, None, "suite-s", "commit-a")
+            store.record_episodes(run, records(cells(15 + seed, 10)))
+            store.set_status(run, "done")
+    frame = verdict_frame(build_table(store))
+    assert "the default's own checkpoints" in line(frame, "layer_1", "Total")["limits"]
+    assert "own checkpoints" not in line(frame, "states_16", "Total")["limits"]
+    assert line(frame, "layer_1", "Total")["delta"] == 0
