@@ -22,10 +22,8 @@ from bench.report.reference import (
 )
 from bench.report.replication import Replication, compare_tables, write_replication
 from bench.report.spread import SPREAD_LEGEND, spread_frame
-from bench.report.table import (
-    BLIND_COLUMNS,
-    AblationTable,
-    build_table,
+from bench.report.table import build_table
+from bench.report.table_frames import (
     display_frame,
     main_frame,
     pairs_frame,
@@ -33,7 +31,7 @@ from bench.report.table import (
     seeds_frame,
     tidy_frame,
 )
-from bench.report.table_model import DEFAULT_ROW
+from bench.report.table_model import BLIND_COLUMNS, DEFAULT_ROW, AblationTable
 from bench.store import Store
 
 # -- writing -------------------------------------------------------------------------------------

@@ -35,7 +35,8 @@ import pandas as pd  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from bench.core.files import atomic_path
-from bench.report.table import AblationTable, run_label
+from bench.report.table_frames import run_label
+from bench.report.table_model import AblationTable
 
 DPI = 120
 MAX_WIDTH_PX = 2400  # readable on a laptop at 100 % zoom: 20 inches at DPI

@@ -46,11 +46,13 @@ last). The store is read in one covering-index scan that groups every run's epis
 arm and seed into bit masks (one bit per run); counts and matched pairs against each reference
 run are then vectorised numpy and pandas over those groups, and seeds are pooled over per-run
 cells, never Python loops over episodes.
+
+This module holds the statistics. The sentences the table carries (seeds, missing rows, power)
+are written by `bench.report.table_notes`; the text of its cells and its frames by
+`bench.report.table_frames`; the files by `bench.report.output`.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -59,45 +61,26 @@ from bench.core import stats
 from bench.core.errors import UserError
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN
 from bench.report import selection as sel
-from bench.report.reference import PublishedRow, load_reference, published_for
 from bench.report.table_model import (
     AVERAGE,
-    BLIND_COLUMNS,
     BLIND_ROW,
     DEFAULT_ROW,
     GROUPS,
-    NEAR_BLIND_MARK,
+    MCNEMAR,
+    PAIR_COLUMNS,
     TOTAL,
+    WELCH,
     AblationTable,
 )
+from bench.report.table_notes import missing_reference_note, section_notes, seed_note
 from bench.store import Store
 
-__all__ = [
-    "AVERAGE",
-    "BLIND_COLUMNS",
-    "BLIND_ROW",
-    "DEFAULT_ROW",
-    "TOTAL",
-    "AblationTable",
-    "build_table",
-    "display_frame",
-    "format_cell",
-    "format_delta",
-    "main_frame",
-    "pairs_frame",
-    "reference_frame",
-    "run_label",
-    "seeds_frame",
-    "tidy_frame",
-]
+__all__ = ["AblationTable", "build_table", "seed_partners"]
 
 COUNT_COLUMNS = ["n_episodes", "n_valid", "n_success"]
-PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]
 BLIND_PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_blind"]
 _ONLY_REFERENCE = "only_reference"  # the reference-only discordant count before it is renamed
-POWER = 0.8  # the power of the detectable differences the table states
-WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, assumed without pairs
-WELCH, MCNEMAR = "welch", "mcnemar"  # the test behind a Δ
+
 
 # One scan of the episodes in (variant, arm, seed) order (the episodes_by_variant index, no sort):
 # one row per matched episode group, with bit i of each mask standing for run i of
@@ -466,18 +449,6 @@ def _reference_deltas(
     return deltas
 
 
-def _missing_reference_note(name: str, rows: int) -> str:
-    if name == DEFAULT_ROW:
-        return (
-            f"no run named {DEFAULT_ROW!r} among the {rows} row(s) of this suite: "
-            "the Δ vs default columns and their tests are left empty"
-        )
-    return (
-        f"no run named {BLIND_ROW!r} (the image-free control) among the {rows} row(s) of this "
-        "suite: the vs blind columns are left out"
-    )
-
-
 def build_table(
     store: Store,
     suite_hash: str | None = None,
@@ -518,7 +489,7 @@ def build_table(
     default = against if against in names else None
     blind = BLIND_ROW if BLIND_ROW in names else None
     missing = [r for r in (against, BLIND_ROW) if r not in names]
-    notes = found.notes + [_missing_reference_note(r, len(names)) for r in missing]
+    notes = found.notes + [missing_reference_note(r, len(names)) for r in missing]
     if against != DEFAULT_ROW:
         notes.insert(0, f"every Δ column compares a row with the row {against!r} (`--against "
                         f"{against}`), not with the default")  # fmt: skip
@@ -526,7 +497,7 @@ def build_table(
     blind_deltas = _reference_deltas(found, pairs, cells, blind, table_columns, "only_blind")
     near_blind = _near_blind(blind_deltas)
     versus = "the default" if against == DEFAULT_ROW else f"{against!r}"
-    section_notes = _section_notes(deltas, cells, seed_cells, blind is not None, near_blind,
+    notes_under = section_notes(deltas, cells, seed_cells, blind is not None, near_blind,
                                    versus)  # fmt: skip
     return AblationTable(
         rows=found.rows,
@@ -538,418 +509,14 @@ def build_table(
         categories=categories,
         suite_hash=found.suite_hash,
         default_name=default,
-        notes=[_seed_note(found.rows), *notes]
-        + [n for section in section_notes.values() for n in section],
+        notes=[seed_note(found.rows), *notes]
+        + [n for section in notes_under.values() for n in section],
         blind_deltas=blind_deltas,
         blind_name=blind,
         near_blind=near_blind,
-        section_notes=section_notes,
+        section_notes=notes_under,
         seed_cells=seed_cells,
         seed_levels=seed_levels,
         superseded=found.superseded,
         suite_name=found.suite_name,
     )
-
-
-def _section_notes(
-    deltas: pd.DataFrame,
-    cells: pd.DataFrame,
-    seed_cells: pd.DataFrame,
-    has_blind: bool,
-    near_blind: list[str],
-    versus: str = "the default",
-) -> dict[str, list[str]]:
-    """The notes printed under the main section (≈ blind, power) and the clean section; `versus`
-    names the row the Δ columns compare with."""
-    power = [
-        _power_note(deltas, cells, seed_cells, group, column, versus)
-        for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL), ("clean", TOTAL))
-    ]
-    return {
-        "perturbed": ([_near_blind_note(near_blind)] if has_blind else []) + power[:2],
-        "clean": power[2:],
-    }
-
-
-def _seed_note(rows: pd.DataFrame) -> str:
-    """The note on top: how many training seeds each row has, and what that means for the
-    intervals and tests."""
-    single = rows[rows["n_runs"] < 2]
-    if len(single) == len(rows):
-        return (
-            "one training seed per row: seed variance is not estimated. Cells carry the Wilson "
-            "interval over episodes, and every Δ and vs blind test is a comparison of "
-            "checkpoints (paired exact McNemar over matched episodes), not of configurations; "
-            "train several seeds (`seeds:` in the grid) to compare configurations"
-        )
-    counts = "; ".join(f"{n} {k} ({'no seed' if s == '-' else s})" for n, k, s in zip(
-        rows["name"], rows["n_runs"], rows["seeds"], strict=True))  # fmt: skip
-    text = (
-        f"training seeds per row: {counts}. A row with ≥ 2 seeds shows the mean of its per-seed "
-        "rates with a Student-t interval (s=k), and its Δ is Welch's t-test over per-seed rates "
-        "(s=kvk)"
-    )
-    if len(single):
-        text += (
-            f"; seed variance is not estimated for {', '.join(single['name'])} (one run each): "
-            "their cells carry the Wilson interval over episodes and their Δ (marked ckpt) compare "
-            "checkpoints (paired exact McNemar)"
-        )
-    return text
-
-
-def _near_blind_note(near_blind: list[str]) -> str:
-    """The note under the table that lists the rows marked ≈ blind."""
-    if not near_blind:
-        return (
-            f"every row compared with the {BLIND_ROW!r} control is significantly above it "
-            "in-domain (p < 0.05, Δ > 0)"
-        )
-    return (
-        f"marked{NEAR_BLIND_MARK}: in-domain success not significantly above the {BLIND_ROW!r} "
-        f"control (vs blind (in-domain): p ≥ 0.05 or Δ ≤ 0), i.e. not shown to use the images: "
-        + ", ".join(near_blind)
-    )
-
-
-# -- power ---------------------------------------------------------------------------------------
-
-
-def _pp(d: float) -> str:
-    """A detectable difference in percentage points (`±12.3 pp`), `none` when none reaches the
-    power, `undefined` without pairs."""
-    if np.isnan(d):
-        return "undefined"
-    return f"±{100 * d:.1f} pp" if np.isfinite(d) else "none"
-
-
-def _at(values: tuple[float, float], n: tuple[float, float], unit: str, per: str = "run") -> str:
-    """`±x pp at n = N <unit> per <per>`, with the smallest n when it differs from the median."""
-    (d_median, d_smallest), (median, smallest) = values, n
-    if smallest == median:
-        return f"{_pp(d_median)} at n = {median:g} {unit} per {per}"
-    return (
-        f"{_pp(d_median)} at the median n = {median:g} {unit} per {per} "
-        f"({_pp(d_smallest)} at the smallest, n = {smallest:g})"
-    )
-
-
-def _power_note(
-    deltas: pd.DataFrame,
-    cells: pd.DataFrame,
-    seed_cells: pd.DataFrame,
-    group: str,
-    column: str,
-    versus: str = "the default",
-) -> str:
-    """One sentence: the smallest difference vs the reference row (`versus`) this column detects
-    (alpha ALPHA two-sided, power POWER) and what it rests on: the between-seed SD when rows have
-    >= 2 seeds there, else the paired discordance between checkpoints."""
-    label = _label(group, column)
-    c = cells[(cells["group"] == group) & (cells["column"] == column)]
-    seeded = c[c["n_seeds"] >= 2]
-    if len(seeded):
-        return _seed_power_note(seeded, seed_cells, group, column, label, versus)
-    return _checkpoint_power_note(deltas, cells, group, column, label, versus)
-
-
-def _seed_power_note(
-    seeded: pd.DataFrame,
-    seed_cells: pd.DataFrame,
-    group: str,
-    column: str,
-    label: str,
-    versus: str = "the default",
-) -> str:
-    """The power of the seed-level test: a two-sample t-test on per-seed rates at the pooled
-    between-seed SD of the rows with >= 2 seeds, for their median (and smallest) seed count."""
-    dof = float((seeded["n_seeds"] - 1).sum())
-    pooled_sd = float(np.sqrt(((seeded["n_seeds"] - 1) * seeded["seed_sd"] ** 2).sum() / dof))
-    k = (float(np.median(seeded["n_seeds"])), float(seeded["n_seeds"].min()))
-    runs = seed_cells[(seed_cells["group"] == group) & (seed_cells["column"] == column)
-                      & (seed_cells["n_valid"] > 0)]  # fmt: skip
-    episodes = float(np.median(runs["n_valid"]))
-    basis = (
-        f"the pooled between-seed SD {100 * pooled_sd:.1f} pp ({len(seeded)} row(s) with ≥ 2 "
-        f"seeds, {dof:g} degrees of freedom) at a median {episodes:g} valid episodes per seed"
-    )
-    if pooled_sd == 0:
-        return (
-            f"power, {label}: undefined: every row's seeds agree exactly (pooled between-seed SD "
-            "0), so the seed-level test has no variance to measure against"
-        )
-    d = stats.detectable_two_sample_difference(pooled_sd, np.array(k), stats.ALPHA, POWER)
-    return (
-        f"power, {label}: the smallest configuration-level difference vs {versus} detectable "
-        f"with {100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, two-sample t-test on "
-        f"per-seed rates, noncentral t) is {_at((d[0], d[1]), k, 'seeds', 'row')}, from {basis}"
-    )
-
-
-def _checkpoint_power_note(
-    deltas: pd.DataFrame,
-    cells: pd.DataFrame,
-    group: str,
-    column: str,
-    label: str,
-    versus: str = "the default",
-) -> str:
-    """The power of the paired comparison of checkpoints (one seed per row): Connor's McNemar
-    approximation at the observed (or worst-case) discordance."""
-    inputs = _power_inputs(deltas, cells, group, column)
-    if inputs is None:
-        return f"power, {label}: no valid episodes, nothing to detect"
-    median, smallest = float(np.median(inputs.n)), float(inputs.n.min())
-    d_median, d_smallest = stats.detectable_paired_difference(
-        [median, smallest], inputs.discordance, stats.ALPHA, POWER
-    )
-    at = _at((d_median, d_smallest), (median, smallest), inputs.unit)
-    text = (
-        f"power, {label}: the smallest paired difference between checkpoints vs {versus} "
-        f"(one seed: seed variance not estimated) detectable with {100 * POWER:.0f} % power "
-        f"(α = {stats.ALPHA} two-sided, McNemar; Connor 1987 normal approximation) is {at}, with "
-        f"{inputs.basis}"
-    )
-    if np.isinf(d_smallest):  # the smallest n is the first to run out of power
-        text += "; none: at that n the difference needed exceeds ψ, the most a difference can be"
-    return text
-
-
-@dataclass(frozen=True)
-class _PowerInputs:
-    """What a checkpoint power statement rests on: sample sizes per run, the discordance and
-    their source."""
-
-    n: np.ndarray
-    """Matched pairs (or, without pairs, valid episodes) per row."""
-    discordance: float
-    """psi: the share of discordant pairs, observed or assumed."""
-    unit: str
-    """What n counts, for the sentence."""
-    basis: str
-    """Where psi comes from, for the sentence."""
-
-
-def _power_inputs(
-    deltas: pd.DataFrame, cells: pd.DataFrame, group: str, column: str
-) -> _PowerInputs | None:
-    """The inputs of the checkpoint power statement of one column; None when no row has a valid
-    episode there.
-
-    With matched pairs vs the default, n is each row's pair count and psi the pooled share of
-    discordant pairs; without pairs (or without discordance), n is each row's valid episodes and
-    psi the worst case WORST_CASE_DISCORDANCE, said in the sentence.
-    """
-    worst = (
-        f"worst case ψ = {WORST_CASE_DISCORDANCE} assumed (two independent runs at 50 % success)"
-    )
-    if not deltas.empty:
-        d = deltas[(deltas["group"] == group) & (deltas["column"] == column)]
-        d = d[d["n_pairs"] > 0]
-        if len(d):
-            n = d["n_pairs"].to_numpy(dtype=float)
-            discordant = int((d["only_run"] + d["only_default"]).sum())
-            if discordant:
-                psi = discordant / n.sum()
-                basis = f"the observed discordance ψ = {psi:.2f} (pooled over those pairs)"
-                return _PowerInputs(n, psi, "matched pairs", basis)
-            basis = f"no discordant pair observed, so {worst}"
-            return _PowerInputs(n, WORST_CASE_DISCORDANCE, "matched pairs", basis)
-    c = cells[(cells["group"] == group) & (cells["column"] == column) & (cells["n_valid"] > 0)]
-    if c.empty:
-        return None
-    n = c["n_valid"].to_numpy(dtype=float)
-    basis = f"no matched pairs with the default, so {worst}"
-    return _PowerInputs(n, WORST_CASE_DISCORDANCE, "valid episodes", basis)
-
-
-# -- formatting ----------------------------------------------------------------------------------
-
-
-def _pct(x: float, signed: bool = False) -> str:
-    return f"{100 * x:+.1f}" if signed else f"{100 * x:.1f}"
-
-
-def format_cell(row: pd.Series) -> str:
-    """`62.5 [40.1, 80.2] n=16` (one seed: Wilson), `62.5 [40.1, 80.2] s=3 n=48` (mean of 3
-    seeds, t interval, 48 valid episodes over them), with ` err=2` when episodes errored; `—`
-    when empty."""
-    if row["n_valid"] == 0:
-        return f"— err={row['n_errors']}" if row["n_errors"] else "—"
-    seeds = f" s={row['n_seeds']}" if row["n_seeds"] >= 2 else ""
-    text = f"{_pct(row['rate'])} [{_pct(row['ci_low'])}, {_pct(row['ci_high'])}]{seeds}"
-    text += f" n={row['n_valid']}"
-    return text + (f" err={row['n_errors']}" if row["n_errors"] else "")
-
-
-def format_delta(row: pd.Series, mark_checkpoints: bool = False) -> str:
-    """`+12.5* [+3.0, +21.9] p=0.012 s=3v3` (Welch over 3 and 3 seeds) or `+12.5* [+3.0, +21.9]
-    p=0.012` (paired McNemar between checkpoints; ` ckpt` after it with `mark_checkpoints`, in a
-    table that also has seed-level tests); `—` without a comparison."""
-    if pd.isna(row["delta"]):
-        return "—"
-    mark = "*" if row["significant"] else ""
-    p = "p=n/a" if pd.isna(row["p_value"]) else f"p={row['p_value']:.3g}"
-    text = (
-        f"{_pct(row['delta'], True)}{mark} [{_pct(row['delta_ci_low'], True)}, "
-        f"{_pct(row['delta_ci_high'], True)}] {p}"
-    )
-    if row.get("test") == WELCH:
-        return text + f" s={row['n_seeds']}v{row['n_seeds_reference']}"
-    return text + (" ckpt" if mark_checkpoints else "")
-
-
-def format_pairs(row: pd.Series) -> str:
-    """The episode-level paired comparison: `+12.5 [+3.0, +21.9] p=0.012 n=150 (0v0, 1v1)`."""
-    if not row["n_pairs"]:
-        return "—"
-    return (
-        f"{_pct(row['pair_delta'], True)} [{_pct(row['pair_ci_low'], True)}, "
-        f"{_pct(row['pair_ci_high'], True)}] p={row['pair_p_value']:.3g} n={row['n_pairs']} "
-        f"({row['pair_seeds']})"
-    )
-
-
-def _label(group: str, column: str) -> str:
-    if group == "in_domain":
-        return "In-domain avg" if column == AVERAGE else column
-    name = "Total" if column == TOTAL else column
-    return f"{name} (clean)" if group == "clean" else name
-
-
-def run_label(table: AblationTable, name: str) -> str:
-    """The row's name as the tables print it: with ` (≈ blind)` when it is not significantly
-    above the blind control in-domain."""
-    return name + NEAR_BLIND_MARK if name in table.near_blind else name
-
-
-def _delta_texts(
-    table: AblationTable, deltas: pd.DataFrame, group: str, column: str, pairs: bool = False
-) -> list[str]:
-    """format_delta (or, with `pairs`, format_pairs) of one table column per row (`—` for a row
-    without a comparison)."""
-    names = table.rows["name"]
-    if deltas.empty:
-        return ["—"] * len(names)
-    rows = deltas[(deltas["group"] == group) & (deltas["column"] == column)]
-    mark = table.has_seeds
-    text = {
-        row["name"]: format_pairs(row) if pairs else format_delta(row, mark)
-        for _, row in rows.iterrows()
-    }
-    return [text.get(n, "—") for n in names]
-
-
-def display_frame(table: AblationTable, group: str, with_deltas: bool = True) -> pd.DataFrame:
-    """Formatted wide frame of one group: axis, row, one text column per display column, and the
-    Δ column (then the vs blind column, when there is a blind row) after `average` / `total` for
-    the in-domain and perturbed groups."""
-    cells = table.cells[table.cells["group"] == group].copy()
-    cells["text"] = cells.apply(format_cell, axis=1)
-    wide = cells.pivot(index="name", columns="column", values="text")
-    out = table.rows[["name", "axis"]].rename(columns={"axis": "Axis"})
-    out["Run"] = [run_label(table, name) for name in out["name"]]
-    for column in table.columns(group):
-        out[_label(group, column)] = out["name"].map(wide[column])
-        if column in (AVERAGE, TOTAL) and group != "clean" and with_deltas:
-            out[f"Δ {_label(group, column)}"] = _delta_texts(table, table.deltas, group, column)
-            if table.blind_name is not None:
-                texts = _delta_texts(table, table.blind_deltas, group, column)
-                out[BLIND_COLUMNS[group]] = texts
-    return out.drop(columns="name")
-
-
-def main_frame(table: AblationTable) -> pd.DataFrame:
-    """The ablation table proper: in-domain columns, then the perturbation categories."""
-    in_domain = display_frame(table, "in_domain")
-    perturbed = display_frame(table, "perturbed").drop(columns=["Axis", "Run"])
-    return pd.concat([in_domain, perturbed], axis=1)
-
-
-def pairs_frame(table: AblationTable) -> pd.DataFrame:
-    """The episode-level paired comparisons within training seeds (Δ over matched episodes of
-    runs of the same seed, summed over the seed pairs): In-domain avg and Total vs the default
-    and vs blind, one line per row."""
-    out = table.rows[["axis"]].rename(columns={"axis": "Axis"})
-    out["Run"] = [run_label(table, name) for name in table.rows["name"]]
-    for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL)):
-        label = _label(group, column)
-        out[f"Δ {label}, pairs"] = _delta_texts(table, table.deltas, group, column, pairs=True)
-        if table.blind_name is not None:
-            texts = _delta_texts(table, table.blind_deltas, group, column, pairs=True)
-            out[f"{BLIND_COLUMNS[group]}, pairs"] = texts
-    return out
-
-
-def reference_frame(table: AblationTable) -> pd.DataFrame:
-    """Our rates beside the published ones (percent, no intervals), one line per row."""
-    reference = load_reference()
-    rates = table.cells.set_index(["name", "group", "column"])["rate"]
-    rows = []
-    for name in table.rows["name"]:
-        published = published_for(name, reference)
-        row = {
-            "Run": run_label(table, name),
-            "Published row": published.source if published else "—",
-        }
-        columns = [("In-domain avg", "in_domain", AVERAGE)]
-        columns += [(cat, "perturbed", cat) for cat in table.categories]
-        columns += [("Total", "perturbed", TOTAL)]
-        for label, group, column in columns:
-            ours = rates[(name, group, column)]
-            theirs = _published_value(published, group, column)
-            row[f"{label} ours"] = "—" if pd.isna(ours) else _pct(ours)
-            row[f"{label} published"] = "—" if theirs is None else f"{theirs:.1f}"
-        rows.append(row)
-    return pd.DataFrame(rows)
-
-
-def _published_value(published: PublishedRow | None, group: str, column: str) -> float | None:
-    """The published percent beside one of our cells, or None (clean arm, per-task columns)."""
-    if published is None:
-        return None
-    if group == "perturbed":
-        return published.total if column == TOTAL else published.categories.get(column)
-    if group == "in_domain" and column == AVERAGE:
-        return published.in_domain_average
-    return None
-
-
-DELTA_COLUMNS = [
-    "test", "delta", "delta_ci_low", "delta_ci_high", "p_value", "significant",
-    "n_seeds_reference", "welch_delta", "welch_ci_low", "welch_ci_high", "welch_df",
-    "welch_p_value", *PAIR_COLUMNS, "pair_delta", "pair_ci_low", "pair_ci_high", "pair_p_value",
-    "pair_significant", "pair_seeds",
-]  # fmt: skip
-"""The comparison columns of the CSV (prefixed `blind_` for the comparison with blind)."""
-
-
-def tidy_frame(table: AblationTable, reference: bool) -> pd.DataFrame:
-    """One line per row, group and column with every number (ablation_table.csv)."""
-    keys = ["name", "group", "column"]
-    seeds = table.rows[["name", "n_runs", "seeds", "run_ids"]]
-    tidy = table.cells.merge(seeds, on="name", how="left")
-    tidy = tidy.merge(table.deltas.reindex(columns=[*keys, *DELTA_COLUMNS]), on=keys, how="left")
-    blind_cols = [c if c != "only_default" else "only_blind" for c in DELTA_COLUMNS]
-    blind = table.blind_deltas.reindex(columns=[*keys, *blind_cols])
-    tidy = tidy.merge(
-        blind.rename(columns={c: f"blind_{c}" for c in blind_cols}), on=keys, how="left"
-    )
-    tidy["near_blind"] = tidy["name"].isin(table.near_blind)
-    if reference:
-        published = load_reference()
-        values, sources = [], []
-        for name, group, column in zip(tidy["name"], tidy["group"], tidy["column"], strict=True):
-            row = published_for(name, published)
-            value = _published_value(row, group, column)
-            values.append(np.nan if value is None else value / 100)
-            sources.append(row.source if row is not None and value is not None else "")
-        tidy["published_rate"], tidy["published_source"] = values, sources
-    return tidy
-
-
-def seeds_frame(table: AblationTable) -> pd.DataFrame:
-    """One line per run (training seed), group and column: the per-seed counts, rate and Wilson
-    interval with the run's id and commit (ablation_seeds.csv)."""
-    runs = table.runs[["run_id", "code_version", "status"]]
-    return table.seed_cells.merge(runs, on="run_id", how="left")

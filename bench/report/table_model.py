@@ -1,5 +1,7 @@
 """What the ablation table holds: `AblationTable` (tidy DataFrames) and the names of its rows,
-groups and columns, shared by the builder (`bench.report.table`), its files and its figures."""
+groups and columns, shared by the builder (`bench.report.table`), its notes
+(`bench.report.table_notes`), its rendering (`bench.report.table_frames`), its files and its
+figures."""
 
 from __future__ import annotations
 
@@ -13,6 +15,17 @@ NEAR_BLIND_MARK = " (≈ blind)"
 BLIND_COLUMNS = {"in_domain": "vs blind (in-domain)", "perturbed": "vs blind (Total)"}
 GROUPS = ("in_domain", "perturbed", "clean")
 AVERAGE, TOTAL = "average", "total"
+PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]  # matched-pair counts vs default
+WELCH, MCNEMAR = "welch", "mcnemar"  # the test behind a Δ: seed-level, or between checkpoints
+
+
+def column_label(group: str, column: str) -> str:
+    """A column's name as the tables print it: `In-domain avg`, a task, `Total`, a category,
+    with ` (clean)` on the clean arm."""
+    if group == "in_domain":
+        return "In-domain avg" if column == AVERAGE else column
+    name = "Total" if column == TOTAL else column
+    return f"{name} (clean)" if group == "clean" else name
 
 
 @dataclass
