@@ -291,10 +291,31 @@ def test_missing_default_row_is_noted_and_deltas_empty(tmp_path):
     assert table.default_name is None and table.deltas.empty
     assert any("no run named 'default'" in n for n in table.notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
-    assert "> note: no run named 'default'" in md
+    assert "> note: does not apply here: no run named 'default'" in md
     main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]
     main_rows = [line for line in main.splitlines() if line.startswith("| teacher | teacher_none")]
     assert main_rows and all(" — |" in line for line in main_rows)
+
+
+def test_notes_that_do_not_apply_are_one_short_line(tmp_path):
+    """Two eval runs (no default, no blind row, too few episodes): one line for the missing rows,
+    one for the power that is none; the Markdown opens with the short legend and explains
+    `adhoc`."""
+    store = Store(tmp_path / "results")
+    tiny = {("A", "in_domain", 0, "perturbed"): "1111", ("A", "camera", 1, "perturbed"): "1100",
+            ("A", "camera", 1, "clean"): "1111"}  # fmt: skip
+    fill(store, {"expert": ("adhoc", tiny), "random": ("adhoc", {k: "0000" for k in tiny})})
+    table = build_table(store)
+    missing = [n for n in table.notes if "no run named" in n]
+    assert missing == [
+        "does not apply here: no run named 'default' (the Δ columns are empty); "
+        "no run named 'blind' (no vs blind columns)"
+    ]
+    assert all(len(n) < 200 for n in table.notes[1:]), table.notes
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    legend = md.split("\n\n")[1]
+    assert len(legend) < 600 and "docs/orchestration.md" in legend
+    assert "Axis `adhoc`: a run of `eval`" in legend
 
 
 def test_other_suites_and_duplicate_names_are_left_out_with_a_note(store):
@@ -466,7 +487,7 @@ def test_without_a_blind_run_the_columns_are_absent_and_noted(store, tmp_path):
     assert any("no run named 'blind'" in n for n in table.notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
     assert "vs blind (" not in md.split("## Success under perturbation")[1]
-    assert "> note: no run named 'blind'" in md
+    assert "> note: does not apply here: no run named 'blind'" in md
 
 
 def test_blind_pairs_without_a_default_run(tmp_path):
@@ -506,9 +527,11 @@ def test_power_is_stated_under_each_section(store, tmp_path):
     assert f"({100 * d_smallest:.1f}" not in total and f"±{100 * d_smallest:.1f} pp" in total
     assert f"ψ = {psi:.2f}" in total and "Connor 1987" in total
     # In-domain: 20 pairs at psi = 0.3 would need d = 0.32 > psi: no difference reaches power.
-    in_domain = next(n for n in table.section_notes["perturbed"] if "In-domain avg:" in n)
-    assert "is none at n = 20 matched pairs per run" in in_domain
-    assert [n for n in table.section_notes["clean"] if n.startswith("power, Total (clean):")]
+    # A power figure of "none" is one short line, not a statement.
+    in_domain = next(n for n in table.section_notes["perturbed"] if n.startswith("power: none"))
+    assert in_domain.endswith(": In-domain avg at n = 20 matched pairs per run")
+    assert len(in_domain) < 150 and "Connor" not in in_domain
+    assert [n for n in table.section_notes["clean"] if "Total (clean)" in n]
     assert all(n in table.notes for notes in table.section_notes.values() for n in notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
     main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]

@@ -280,7 +280,7 @@ def test_against_compares_every_row_with_the_row_asked_for(tmp_path):
         rates(DEFAULT).mean() - rates(plain).mean())  # fmt: skip
     assert any("--against conv_bc" in n for n in table.notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
-    assert "Δ: difference vs the `conv_bc` row (`--against`)." in md
+    assert "Δ: difference vs the `conv_bc` row (`--against`)" in md
     assert "detectable" in md and "vs 'conv_bc' detectable" in md
     with pytest.raises(UserError, match="--against 'conv_bc_colour': no such row"):
         build_table(store, against="conv_bc_colour")

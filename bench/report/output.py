@@ -126,13 +126,33 @@ PAIRS_LEGEND = (
 )
 
 
-def legend_for(table: AblationTable) -> str:
-    """LEGEND, naming the row the Δ columns compare with when it is not the default."""
+SHORT_LEGEND = (
+    "Cells: success % [95 % interval] n=valid episodes; s=k: the mean of k training seeds; "
+    "err=: episodes that ended in an error (not counted as failures). Δ: difference vs the "
+    "`default` row, * p < 0.05; vs blind: the same against the image-free `blind` row. Full "
+    'legend: docs/orchestration.md, "The table\'s statistics".'
+)
+"""The legend the Markdown opens with (the LaTeX caption keeps LEGEND)."""
+
+ADHOC_LEGEND = "Axis `adhoc`: a run of `eval`, not of a grid (`eval --axis` names another axis)."
+
+
+def legend_for(table: AblationTable, legend: str = LEGEND) -> str:
+    """LEGEND (or SHORT_LEGEND), naming the row the Δ columns compare with when it is not the
+    default."""
     name = table.default_name
     if name is None or name == DEFAULT_ROW:
-        return LEGEND
-    return LEGEND.replace("Δ: difference vs the `default` row.", f"Δ: difference vs the `{name}` "
-                          "row (`--against`).")  # fmt: skip
+        return legend
+    return legend.replace("Δ: difference vs the `default` row", f"Δ: difference vs the `{name}` "
+                          "row (`--against`)")  # fmt: skip
+
+
+def markdown_legend(table: AblationTable) -> str:
+    """The Markdown's opening lines: SHORT_LEGEND, and what `adhoc` means when a row has it."""
+    legend = legend_for(table, SHORT_LEGEND)
+    if (table.rows["axis"] == "adhoc").any():
+        legend += " " + ADHOC_LEGEND
+    return legend
 
 
 @dataclass
@@ -162,7 +182,7 @@ def write_table(
     under = {section: table.section_notes.get(section, []) for section in ("perturbed", "clean")}
     general = [n for n in table.notes if not any(n in notes for notes in under.values())]
     legend = legend_for(table)
-    md = [f"# Ablation table ({table.suite_label})", "", legend, ""]
+    md = [f"# Ablation table ({table.suite_label})", "", markdown_legend(table), ""]
     md += [f"> note: {n}" for n in general] + ([""] if general else [])
     md += ["## Success under perturbation", "", markdown_table(main), ""]
     md += [f"- {n}" for n in under["perturbed"]] + ([""] if under["perturbed"] else [])

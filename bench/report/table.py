@@ -489,7 +489,7 @@ def build_table(
     default = against if against in names else None
     blind = BLIND_ROW if BLIND_ROW in names else None
     missing = [r for r in (against, BLIND_ROW) if r not in names]
-    notes = found.notes + [missing_reference_note(r, len(names)) for r in missing]
+    notes = found.notes + missing_reference_note(missing)
     if against != DEFAULT_ROW:
         notes.insert(0, f"every Δ column compares a row with the row {against!r} (`--against "
                         f"{against}`), not with the default")  # fmt: skip

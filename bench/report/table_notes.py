@@ -27,16 +27,14 @@ POWER = 0.8  # the power of the detectable differences the table states
 WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, assumed without pairs
 
 
-def missing_reference_note(name: str, rows: int) -> str:
-    if name == DEFAULT_ROW:
-        return (
-            f"no run named {DEFAULT_ROW!r} among the {rows} row(s) of this suite: "
-            "the Δ vs default columns and their tests are left empty"
-        )
-    return (
-        f"no run named {BLIND_ROW!r} (the image-free control) among the {rows} row(s) of this "
-        "suite: the vs blind columns are left out"
-    )
+def missing_reference_note(missing: list[str]) -> list[str]:
+    """One short line for the reference rows the table lacks (`default`, `blind`), or none."""
+    what = {
+        DEFAULT_ROW: f"no run named {DEFAULT_ROW!r} (the Δ columns are empty)",
+        BLIND_ROW: f"no run named {BLIND_ROW!r} (no vs blind columns)",
+    }
+    parts = [what[name] for name in missing if name in what]
+    return [f"does not apply here: {'; '.join(parts)}"] if parts else []
 
 
 def section_notes(
@@ -48,15 +46,39 @@ def section_notes(
     versus: str = "the default",
 ) -> dict[str, list[str]]:
     """The notes printed under the main section (≈ blind, power) and the clean section; `versus`
-    names the row the Δ columns compare with."""
+    names the row the Δ columns compare with. Power statements with no detectable difference
+    (`none`) are folded into one short line per section."""
     power = [
         _power_note(deltas, cells, seed_cells, group, column, versus)
         for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL), ("clean", TOTAL))
     ]
+    blind = [_near_blind_note(near_blind)] if has_blind else []
     return {
-        "perturbed": ([_near_blind_note(near_blind)] if has_blind else []) + power[:2],
-        "clean": power[2:],
+        "perturbed": blind + _power_lines(power[:2], versus),
+        "clean": _power_lines(power[2:], versus),
     }
+
+
+def _power_lines(notes: list[str | _NoPower], versus: str) -> list[str]:
+    """The full statements, then one line for every column where no difference reaches power."""
+    lines = [n for n in notes if isinstance(n, str)]
+    void = [n for n in notes if isinstance(n, _NoPower)]
+    if void:
+        where = "; ".join(f"{n.label} {n.at}" for n in void)
+        lines.append(
+            f"power: none (no difference vs {versus} reaches {100 * POWER:.0f} % power at "
+            f"α = {stats.ALPHA}): {where}"
+        )
+    return lines
+
+
+@dataclass(frozen=True)
+class _NoPower:
+    """A column where no difference is detectable: its label and the sample size it has."""
+
+    label: str
+    at: str
+    """`at n = 4 valid episodes per run`, or `without valid episodes`."""
 
 
 def seed_note(rows: pd.DataFrame) -> str:
@@ -129,7 +151,7 @@ def _power_note(
     group: str,
     column: str,
     versus: str = "the default",
-) -> str:
+) -> str | _NoPower:
     """One sentence: the smallest difference vs the reference row (`versus`) this column detects
     (alpha ALPHA two-sided, power POWER) and what it rests on: the between-seed SD when rows have
     >= 2 seeds there, else the paired discordance between checkpoints."""
@@ -181,16 +203,20 @@ def _checkpoint_power_note(
     column: str,
     label: str,
     versus: str = "the default",
-) -> str:
+) -> str | _NoPower:
     """The power of the paired comparison of checkpoints (one seed per row): Connor's McNemar
-    approximation at the observed (or worst-case) discordance."""
+    approximation at the observed (or worst-case) discordance; `_NoPower` when no difference is
+    detectable at the median sample size."""
     inputs = _power_inputs(deltas, cells, group, column)
     if inputs is None:
-        return f"power, {label}: no valid episodes, nothing to detect"
+        return _NoPower(label, "without valid episodes")
     median, smallest = float(np.median(inputs.n)), float(inputs.n.min())
     d_median, d_smallest = stats.detectable_paired_difference(
         [median, smallest], inputs.discordance, stats.ALPHA, POWER
     )
+    if np.isinf(d_median):
+        return _NoPower(label, f"at {'' if smallest == median else 'the median '}n = {median:g} "
+                        f"{inputs.unit} per run")  # fmt: skip
     at = _at((d_median, d_smallest), (median, smallest), inputs.unit)
     text = (
         f"power, {label}: the smallest paired difference between checkpoints vs {versus} "
