@@ -1,5 +1,6 @@
 """The package layout's rules, checked on the source: no import cycles (function-level imports
-included), a docstring on every package, and `models/` free of the simulator and the store."""
+included), a docstring on every package, and `models/` free of the simulator and the store: of
+`bench` it imports `bench.core.vocabulary` alone, which imports only the standard library."""
 
 from __future__ import annotations
 
@@ -90,3 +91,17 @@ def test_models_import_neither_simulator_nor_store() -> None:
         assert harness <= allowed, f"{name} imports {sorted(harness - allowed)}"
         text = ast.unparse(tree)
         assert "mani_skill" not in text and "sapien" not in text, name
+
+
+def test_the_shared_vocabulary_imports_only_the_standard_library() -> None:
+    """`bench.core.vocabulary` is the one module of `bench` that `models/` may import: it must stay
+    plain constants, importing nothing of the project or of a third party."""
+    import sys
+
+    tree = ast.parse((ROOT / "bench" / "core" / "vocabulary.py").read_text())
+    imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+                for a in n.names}  # fmt: skip
+    imported |= {n.module.split(".")[0] for n in ast.walk(tree)
+                 if isinstance(n, ast.ImportFrom) and n.module}  # fmt: skip
+    outside = {m for m in imported if m not in sys.stdlib_module_names and m != "__future__"}
+    assert not outside, f"bench/core/vocabulary.py imports {sorted(outside)}"
