@@ -78,7 +78,7 @@ class _NoPower:
 
     label: str
     at: str
-    """`at n = 4 valid episodes per run`, or `without valid episodes`."""
+    """`at n = 4 valid episodes per run`."""
 
 
 def seed_note(rows: pd.DataFrame) -> str:
@@ -209,7 +209,7 @@ def _checkpoint_power_note(
     detectable at the median sample size."""
     inputs = _power_inputs(deltas, cells, group, column)
     if inputs is None:
-        return _NoPower(label, "without valid episodes")
+        return f"power, {label}: no valid episodes, nothing to detect"
     median, smallest = float(np.median(inputs.n)), float(inputs.n.min())
     d_median, d_smallest = stats.detectable_paired_difference(
         [median, smallest], inputs.discordance, stats.ALPHA, POWER
