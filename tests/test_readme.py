@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-MAX_CHARS = 12_000
+MAX_CHARS = 10_000
 CLI = Path(sys.executable).parent / "perturbation-suite"
 
 
