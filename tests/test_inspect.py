@@ -7,6 +7,7 @@ step of a recording renders both cameras (the dominant cost).
 from __future__ import annotations
 
 import sqlite3
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +18,7 @@ import yaml
 
 from bench.cli import main
 from bench.core.errors import UserError
+from bench.core.files import default_file_mode
 from bench.evaluation.evaluate import evaluate
 from bench.inspection.recorder import (
     PREDICTED,
@@ -124,6 +126,7 @@ def test_random_failure_recording(results, small_suite, env, tmp_path, capsys) -
         .startswith(f"open them with: rerun {tmp_path / 'random'}/*.rrd")
     )
     assert not list(path.parent.glob(".*.tmp"))
+    assert stat.S_IMODE(path.stat().st_mode) == default_file_mode()  # as open() makes it
 
     verify = subprocess.run(
         [sys.executable, "-m", "rerun_cli", "rrd", "verify", str(path)],

@@ -3,7 +3,9 @@
 Every writer of a recorded artefact (dataset meta, teacher caches, checkpoints, job records, the
 results manifest, reports, figures, recordings) goes through `atomic_path`: the content is
 written to a temporary file beside the target and renamed over it in one step, so a reader sees
-either the old file or the new one.
+either the old file or the new one. The renamed file gets the mode `open()` would have given it
+(0644 under the usual umask 022), not the 0600 of `tempfile.mkstemp`: results are meant to be
+read by the colleagues sharing a machine.
 """
 
 from __future__ import annotations
@@ -11,10 +13,35 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
+
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the OS allows (Linux's
+    /proc/self/status); elsewhere set and restored under a lock, since `os.umask` can only be
+    read by setting it."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+def default_file_mode() -> int:
+    """The permission bits `open(path, "w")` gives a new file: 0666 less the umask."""
+    return 0o666 & ~current_umask()
 
 
 @contextmanager
@@ -25,7 +52,10 @@ def atomic_path(path: str | Path, fsync: bool = False) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    try:
+        os.fchmod(fd, default_file_mode())  # mkstemp's 0600 would survive the rename
+    finally:
+        os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
