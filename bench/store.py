@@ -27,14 +27,17 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, TypeVar
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_json, canonical_json
 from bench.core.versions import checkout_version
 from bench.core.vocabulary import IN_DOMAIN
+
+if TYPE_CHECKING:
+    # pandas is imported by the queries that return frames, not with the module: the CLI's
+    # parser imports the store's module and must stay fast.
+    import pandas as pd
 
 DB_NAME = "store.sqlite"
 SCHEMA_VERSION = 1  # PRAGMA user_version of a store this code writes
@@ -399,6 +402,8 @@ class Store:
         With `selected_runs`, the query can join `temp.selected_runs(run_id, idx)`: those run ids
         with their positions in the list (a per-connection table, so threads do not collide).
         """
+        import pandas as pd
+
         conn = self._conn()
         if selected_runs is not None:
             conn.execute(
@@ -457,6 +462,8 @@ def _rate_block(episodes: pd.DataFrame) -> dict[str, Any]:
 
 def eval_info(store: Store, run_id: str) -> dict[str, Any]:
     """LeRobot-style evaluation summary of one run (see write_eval_info)."""
+    import pandas as pd
+
     info = store.run_info(run_id)
     eps = store.episodes_df([run_id])
     per_episode = [

@@ -12,15 +12,18 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from bench.core.errors import UserError
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN
-from bench.report.output import write_table
 from bench.report.reference import ROW_ORDER
-from bench.report.table import build_table
-from bench.store import EpisodeRecord, Store
+
+if TYPE_CHECKING:
+    # Imported where used: `benchmark table --help` reads TableBenchmarkArgs' defaults, and the
+    # CLI's parser must not pay for numpy, pandas, scipy or matplotlib.
+    import numpy as np
+
+    from bench.store import EpisodeRecord, Store
 
 AXES = {
     "default": "default",
@@ -90,6 +93,10 @@ def _variants(rows: int) -> list[tuple[str, str, str, str, int, int, float]]:
 
 def _records(rng: np.random.Generator, rows: int, skill: float) -> list[EpisodeRecord]:
     """`rows` synthetic episodes of one run whose success probability is skill x difficulty."""
+    import numpy as np
+
+    from bench.store import EpisodeRecord
+
     variants = _variants(rows)
     difficulty = np.array([v[-1] for v in variants])
     success = rng.random(len(variants)) < skill * difficulty
@@ -105,6 +112,8 @@ def _records(rng: np.random.Generator, rows: int, skill: float) -> list[EpisodeR
 def fill_synthetic_store(store: Store, rows: int, runs: int, seed: int = 0, seeds: int = 1) -> int:
     """Writes about `rows` synthetic episodes over `runs` table rows of `seeds` runs each (one
     per training seed, the seeds' skills scattered about the row's); returns the rows written."""
+    import numpy as np
+
     rng = np.random.default_rng(seed)
     written, total = 0, runs * seeds
     for i, name in enumerate(_run_names(runs)):
@@ -126,6 +135,10 @@ def fill_synthetic_store(store: Store, rows: int, runs: int, seed: int = 0, seed
 
 def benchmark_table(args: TableBenchmarkArgs) -> dict[str, float]:
     """Fills a temporary store and times build_table (and write_table); returns the figures."""
+    from bench.report.output import write_table
+    from bench.report.table import build_table
+    from bench.store import Store
+
     if args.rows < 1 or args.runs < 1 or args.seeds < 1:
         raise UserError(
             f"--rows, --runs and --seeds must be positive, got {args.rows}, {args.runs} and "

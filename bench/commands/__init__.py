@@ -8,6 +8,7 @@ so a script or a CI job can pass `--no-progress` to any of them."""
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 PROGRESS_HELP = "no progress bars or progress lines on stderr (the results still print)"
 NO_BAR_HELP = (
@@ -24,3 +25,12 @@ def add_progress_option(parser: argparse.ArgumentParser, help: str = PROGRESS_HE
 def progress(args: argparse.Namespace) -> bool:
     """Whether the command draws its progress: not when `--no-progress` was given."""
     return not getattr(args, "no_progress", False)
+
+
+class DeferredEpilogFormatter(argparse.RawDescriptionHelpFormatter):
+    """A raw-description formatter that also accepts a zero-argument function as text and calls
+    it only when the help is printed. An epilog listing, say, the trainer's `--set` keys needs
+    torch; computing it while the parser is built would make every command pay for it."""
+
+    def add_text(self, text: str | Callable[[], str] | None) -> None:
+        super().add_text(text() if callable(text) else text)

@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
-from bench.commands import add_progress_option, progress
+from bench.commands import DeferredEpilogFormatter, add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
 
@@ -39,8 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Trains a policy of a scale profile (suites/profiles/) with --set overrides "
         "into a checkpoint directory (safetensors + config.json). Rerunning resumes an "
         "interrupted run and returns a finished one at once.",
-        epilog=_keys_help(),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_keys_help,  # type: ignore[arg-type]  # called by the formatter, see its doc
+        formatter_class=DeferredEpilogFormatter,
     )
     p.add_argument("--data", required=True, help="dataset directory (perturbation-suite collect)")
     p.add_argument(
@@ -63,8 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="training samples/s of a profile on a dataset",
         description="Runs training steps (data loading included, no checkpoints) after a "
         "warm-up and prints samples/s.",
-        epilog=_keys_help(),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_keys_help,  # type: ignore[arg-type]  # called by the formatter, see its doc
+        formatter_class=DeferredEpilogFormatter,
     )
     p.add_argument("--data", required=True, help="dataset directory")
     p.add_argument("--profile", default="quick", help="scale profile name or YAML path")
