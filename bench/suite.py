@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.core.errors import choices_hint
 from bench.core.schema import Checker, join, read_yaml
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, VIEWS
 from bench.tasks import TaskAdapter, get_adapter, import_adapter, register, registered_tasks
@@ -199,7 +200,10 @@ class Suite:
     def variants(self, task: str | None = None, category: str | None = None) -> list[Variant]:
         """Perturbation variants in a stable order (task, category, level, index)."""
         if category is not None and category not in self.categories:
-            raise KeyError(f"category {category!r} is not in suite {self.name}")
+            known = [IN_DOMAIN, *self.categories]
+            raise KeyError(
+                f"category {category!r} is not in suite {self.name}{choices_hint(category, known)}"
+            )
         out = []
         for name in self._task_names(task):
             for cat in self.categories.values():
@@ -224,7 +228,11 @@ class Suite:
             for v in self.all_variants(parts[0], cat) if cat else []:
                 if v.id == variant_id:
                     return v
-        raise KeyError(f"variant {variant_id!r} is not in suite {self.name} ({self.path})")
+        known = [v.id for v in self.all_variants()]
+        raise KeyError(
+            f"variant {variant_id!r} is not in suite {self.name} ({self.path})"
+            f"{choices_hint(variant_id, known)}; `perturbation-suite list {self.path}` lists them"
+        )
 
     def category_map(self) -> dict[str, tuple[str, int]]:
         """The stable variant id -> (category, level) map."""
@@ -234,7 +242,8 @@ class Suite:
         if task is None:
             return list(self.tasks)
         if task not in self.tasks:
-            raise KeyError(f"task {task!r} is not in suite {self.name}")
+            hint = choices_hint(task, self.tasks)
+            raise KeyError(f"task {task!r} is not in suite {self.name}{hint}")
         return [task]
 
     def _resolve(self, task: str, cat: CategorySpec, lvl: LevelSpec, k: int) -> Variant:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 
 class UserError(Exception):
     """A mistake in what the user asked for: bad file, bad flag, missing artefact."""
@@ -40,3 +42,21 @@ class DuplicateKeyError(ConfigError):
             f"{file}:{line}", field, f"duplicate key {key!r} (first at line {first_line})"
         )
         self.file, self.key, self.line, self.first_line = str(file), key, line, first_line
+
+
+def choices_hint(name: str, choices: Iterable[str], listing: int = 12, label: str = "valid") -> str:
+    """What to say after "X is not in ...": every valid choice where there are at most
+    `listing` of them (after `label`), else the nearest few by `difflib` (or that none is near),
+    so that a typo names its fix. Returns text starting with " (" and ending with ")"."""
+    import difflib
+
+    known = sorted(dict.fromkeys(choices))
+    if not known:
+        return " (there are none)"
+    near = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+    if len(known) <= listing:
+        lead = f"did you mean {near[0]!r}? " if near else ""
+        return f" ({lead}{label}: {', '.join(known)})"
+    if near:
+        return f" (nearest: {', '.join(near)}; {len(known)} in all)"
+    return f" (none is near it among {len(known)})"

@@ -85,6 +85,17 @@ def join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
+def _nearest_yaml(path: Path) -> str:
+    """For a missing YAML file: the nearest names of the YAML files beside it (or that its
+    directory does not exist), as " (...)"."""
+    from bench.core.errors import choices_hint
+
+    if not path.parent.is_dir():
+        return f" (no directory {path.parent})"
+    names = [p.name for p in path.parent.iterdir() if p.suffix in (".yaml", ".yml")]
+    return choices_hint(path.name, names, label=f"YAML files in {path.parent}")
+
+
 def read_yaml(path: str | Path) -> Any:
     """Reads a YAML file; a missing file, a syntax error or a duplicate key becomes a ConfigError.
 
@@ -94,7 +105,7 @@ def read_yaml(path: str | Path) -> Any:
     """
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(str(path), "", "expected an existing YAML file")
+        raise ConfigError(str(path), "", f"expected an existing YAML file{_nearest_yaml(path)}")
     loader = yaml.SafeLoader(path.read_text())
     try:
         node = loader.get_single_node()

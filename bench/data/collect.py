@@ -32,7 +32,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from bench.core.errors import UserError
+from bench.core.errors import UserError, choices_hint
 from bench.core.files import atomic_write_text
 from bench.core.versions import package_versions
 from bench.core.vocabulary import CHUNK, IN_DOMAIN, PROPRIO_DIM, REPLAN
@@ -224,7 +224,8 @@ def collect(
     tasks = tasks or list(suite.tasks)
     for t in tasks:
         if t not in suite.tasks:
-            raise UserError(f"task {t!r} is not in suite {suite_path}")
+            hint = choices_hint(t, suite.tasks)
+            raise UserError(f"task {t!r} is not in suite {suite_path}{hint}")
         make_expert(t)  # UserError naming a task without a scripted expert, before any work
     check_robots(suite, tasks)
     report = CollectReport(out)
@@ -402,7 +403,8 @@ def expert_success(suite_path: str, seeds: int, tasks: list[str] | None = None) 
     tasks = tasks or list(suite.tasks)
     for task in tasks:
         if task not in suite.tasks:
-            raise UserError(f"task {task!r} is not in suite {suite_path}")
+            hint = choices_hint(task, suite.tasks)
+            raise UserError(f"task {task!r} is not in suite {suite_path}{hint}")
         make_expert(task)  # UserError naming a task without an expert, before any episode
     rows = []
     for task in tasks:
