@@ -17,11 +17,18 @@ from bench.cli import main
 from bench.commands.evaluation import EXIT_EPISODE_ERRORS
 from bench.core.errors import UserError
 from bench.evaluation.evaluate import evaluate, plan_episodes
-from bench.policies.specs import default_run_name, load_policy, parse_import_spec, policy_identity
+from bench.policies.specs import (
+    default_run_name,
+    load_policy,
+    parse_import_spec,
+    policy_identity,
+    source_hash,
+)
 from bench.store import DB_NAME, Store
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "suites" / "quick.yaml"
+TESTS = ROOT / "tests"
 SPEC = "example_policy:make_policy?speed=0.5"
 
 
@@ -66,8 +73,9 @@ def test_identity_holds_the_canonical_spec_and_the_weights_hash(quick_suite) -> 
     with pytest.raises(UserError, match="raised TypeError"):  # `x` is not a factory argument
         load_policy(a, quick_suite)
     spec, swapped = "policy_fakes:hashed?digest=d1", "policy_fakes:hashed?digest=d2"
+    fakes = source_hash(TESTS / "policy_fakes.py")
     assert policy_identity(spec, load_policy(spec, quick_suite)) == (
-        "import:policy_fakes:hashed?digest=d1#d1"
+        f"import:policy_fakes:hashed?digest=d1@{fakes}#d1"
     )
     assert policy_identity(swapped, load_policy(swapped, quick_suite)).endswith("#d2")
     reordered = parse_import_spec("m.n:f?b=2&a=1")
@@ -94,7 +102,8 @@ def test_import_spec_evaluates_into_the_store(tmp_path: Path, capsys, quick_suit
     run = runs.iloc[0]
     digest = load_policy(SPEC, quick_suite).weights_hash()
     config = json.loads(run["config_json"])
-    assert config["policy"] == f"import:{SPEC}#{digest}" and run["policy"] == SPEC
+    source = source_hash(TESTS / "example_policy.py")
+    assert config["policy"] == f"import:{SPEC}@{source}#{digest}" and run["policy"] == SPEC
     assert run["name"] == "example_policy.make_policy-speed=0.5" and run["status"] == "done"
     episodes = store.episodes_df([run["run_id"]])
     assert len(episodes) == len(quick_suite.in_domain("PushCube-v1")) == 4

@@ -5,6 +5,8 @@ policy errors, and malformed or unreachable specs exiting 2 before anything is w
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import socket
 import subprocess
@@ -157,10 +159,13 @@ def test_malformed_ws_specs_exit_2_naming_the_spec(
 def test_an_unreachable_server_exits_2_before_anything_is_written(tmp_path: Path, capsys) -> None:
     spec = f"ws://127.0.0.1:{free_port()}?timeout=2"
     args = ["eval", "suites/quick.yaml", "--policy", spec, "--results", str(tmp_path)]
-    assert main(args) == 2
+    started = time.monotonic()
+    assert main([*args, "--connect-timeout", "1"]) == 2
+    assert time.monotonic() - started >= 1  # it waited for a server that might be starting
     err = capsys.readouterr().err
     assert err.startswith(f"error: policy {spec!r}: the policy server cannot be used"), err
     assert "ConnectionRefusedError" in err and not (tmp_path / DB_NAME).exists()
+    assert "retried for 1 s, see eval --connect-timeout" in err
 
 
 def test_spec_parts_identity_and_run_name() -> None:
@@ -267,7 +272,94 @@ def test_serve_policy_command_serves_until_interrupted() -> None:
         out, _ = proc.communicate(timeout=30)
     assert seen == {"health": 200, "actions": (8, 4)}
     assert proc.returncode == 130, out
-    assert f"serving random on ws://127.0.0.1:{port}" in out
+    assert f"ready on ws://127.0.0.1:{port} (serving random;" in out
+
+
+def child_env() -> dict[str, str]:
+    """The environment of a CLI child process: this checkout's code first."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")])}
+
+
+def test_the_client_waits_for_a_server_that_starts_late() -> None:
+    """A refused first connection is retried with backoff until the server listens."""
+    port, servers = free_port(), []
+
+    def start_later() -> None:
+        time.sleep(1.0)
+        servers.append(PolicyServer("random", None, port=port))
+        servers[0].serve_forever()
+
+    thread = threading.Thread(target=start_later, daemon=True)
+    started = time.monotonic()
+    thread.start()
+    try:
+        remote = load_policy(f"ws://127.0.0.1:{port}?timeout=10")
+        waited = time.monotonic() - started
+        assert remote.identity == f"ws://127.0.0.1:{port}#random", remote.error
+        assert waited >= 1.0
+    finally:
+        while not servers and thread.is_alive():
+            time.sleep(0.05)
+        if servers:
+            servers[0].shutdown()
+        thread.join(5)
+
+
+@pytest.mark.slow
+def test_eval_started_before_its_server_succeeds_and_sigterm_stops_the_server(
+    tmp_path: Path,
+) -> None:
+    """As the README runs them, in the other order: `eval --policy ws://...` first, then, 3 s
+    later, `serve-policy` (real processes on 127.0.0.1). The evaluation waits for the server;
+    SIGTERM (`kill %1`) then stops the server cleanly, with exit status 0."""
+    port = free_port()
+    spec = f"ws://127.0.0.1:{port}"
+    evaluation = subprocess.Popen(
+        [sys.executable, "-m", "bench.cli", *eval_args(spec, tmp_path), "--no-progress"],
+        cwd=REPO, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    time.sleep(3)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "bench.cli", "serve-policy", "random", "--port", str(port)],
+        cwd=REPO, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        eval_out, _ = evaluation.communicate(timeout=300)
+    finally:
+        evaluation.kill()
+        server.send_signal(signal.SIGTERM)
+        server_out, _ = server.communicate(timeout=60)
+    assert evaluation.returncode == 0, eval_out
+    assert "0 episodes stored, 4 evaluated (new run" in eval_out
+    assert re.search(r"run \w+ \(ws-127\.0\.0\.1_\d+\): \d/4 successes, 0 errors", eval_out)
+    assert server.returncode == 0, server_out
+    assert server_out.count(f"ready on ws://127.0.0.1:{port}") == 1, server_out
+    assert "stopped (SIGTERM)" in server_out and "Traceback" not in server_out
+
+
+def test_a_rerun_against_a_server_without_a_policy_id_says_it_reused_episodes(
+    tmp_path: Path, capsys, quick_suite
+) -> None:
+    """An openpi-style server that sends only a name cannot tell an edited policy apart: every
+    rerun says the stored episodes were reused. One that sends a `policy_id` is a new run when
+    the id changes."""
+    zeros: Reply = lambda obs: {"actions": np.zeros((8, 4), np.float32)}  # noqa: E731
+    with fake_server(zeros, {"name": "openpi-style", "needs_images": False}) as port:
+        args = eval_args(f"ws://127.0.0.1:{port}", tmp_path)
+        assert main(args) == 0
+        assert "sends no policy_id" not in capsys.readouterr().out  # nothing was reused
+        assert main(args) == 0
+        again = capsys.readouterr().out
+    assert "4 episodes stored, 0 evaluated (resumed run" in again
+    assert "sends no policy_id or hash in its metadata, so the 4 stored episodes were reused" in (
+        again
+    )
+    told = []
+    for policy_id in ("v1", "v2"):
+        with fake_server(zeros, {"policy_id": policy_id, "needs_images": False}) as port:
+            spec = f"ws://127.0.0.1:{port}"
+            told.append(policy_identity(spec, prepare_policy(spec, quick_suite)))
+    assert [identity.split("#")[1] for identity in told] == ["policy_id=v1", "policy_id=v2"]
 
 
 # -- misbehaving servers: policy errors --------------------------------------------------------

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
+from bench.core.errors import UserError
 from bench.core.vocabulary import REPLAN
+
+if TYPE_CHECKING:
+    from bench.evaluation.evaluate import EvalResult
 
 EXIT_EPISODE_ERRORS = 3
 """Exit status of `eval` when any episode of the run ended in an error (as opposed to 2: a bad
@@ -37,9 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--policy",
         required=True,
-        help="expert, random, a checkpoint directory, module.path:factory[?key=value&...] "
-        "(any object with the Policy protocol) or ws://HOST:PORT[?timeout=S] (a policy server, "
-        "e.g. serve-policy's or openpi's; docs/policies.md)",
+        help="expert, random, a checkpoint directory, module.path:factory[?key=value&...] (a "
+        "module on PYTHONPATH or in the current directory) or path/to/file.py:factory[?...] "
+        "(any object with the Policy protocol), or ws://HOST:PORT[?timeout=S] (a policy "
+        "server, e.g. serve-policy's or openpi's; docs/policies.md)",
     )
     p.add_argument(
         "--category",
@@ -50,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=1, help="persistent worker processes")
     p.add_argument("--results", default="results", help="results directory (default results/)")
     p.add_argument(
-        "--name", help="run name (default: the checkpoint's directory name or module.factory)"
+        "--name",
+        help="run name (default: the checkpoint's directory name or module.factory); a name "
+        "given here is part of the run's identity, so a new name starts a new run",
     )
     p.add_argument("--axis", default="adhoc", help="table axis stored with the run")
     p.add_argument("--replan", type=int, default=REPLAN, help="actions executed per chunk")
@@ -63,6 +71,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--no-clean-arm", action="store_true", help="skip the clean twin of every perturbed variant"
     )
     p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds to wait for a policy server (ws://) that refuses the connection, retrying "
+        "with backoff: it may still be starting (default 60)",
+    )
+    p.add_argument(
         "--retry-errors",
         action="store_true",
         help="evaluate again the recorded episodes that ended in an error (a policy server that "
@@ -73,17 +89,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from bench.evaluation.evaluate import evaluate
+    from bench.evaluation.evaluate import evaluate_run
     from bench.policies.specs import default_run_name
     from bench.store import Store
 
+    if args.connect_timeout is not None and not args.connect_timeout >= 0:
+        raise UserError(f"--connect-timeout: expected seconds >= 0, got {args.connect_timeout}")
     name = args.name or default_run_name(args.policy)
-    run_id = evaluate(
+    # An explicit name enters the run config, hence the run id: `--name` starts a new run. The
+    # default name does not, so runs evaluated without one keep their ids.
+    config = {"axis": args.axis, **({"name": args.name} if args.name else {})}
+    result = evaluate_run(
         args.suite,
         args.policy,
         args.results,
         name,
-        {"axis": args.axis},
+        config,
         categories=args.category,
         tasks=args.task,
         workers=args.workers,
@@ -92,7 +113,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         device=args.device,
         retry_errors=args.retry_errors,
         progress=progress(args),
+        connect_timeout=args.connect_timeout,
     )
+    run_id = result.run_id
+    print(what_was_done(result, args.policy))
     df = Store(args.results).episodes_df([run_id])
     ok = int(df["success"].eq(1).sum())  # an error's success is NA (every episode may be one)
     errors = df["error"].dropna()
@@ -109,3 +133,28 @@ def cmd_eval(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return EXIT_EPISODE_ERRORS
+
+
+def what_was_done(result: EvalResult, spec: str) -> str:
+    """The line saying how many episodes were stored and how many evaluated, and where a run was
+    resumed, which: a rerun of an unchanged policy evaluates nothing, and should say so."""
+    new = result.planned - result.stored
+    retried = result.evaluated - new
+    again = f", {retried} of them again (--retry-errors)" if retried > 0 else ""
+    line = f"{result.stored} episodes stored, {result.evaluated} evaluated{again}"
+    if not result.stored:
+        return f"{line} (new run {result.run_id})"
+    line += f" (resumed run {result.run_id}; pass --name to start a new run)"
+    if _identity_unknown(result.identity, spec):
+        line += (
+            f"\nnote: the policy server at {spec} sends no policy_id or hash in its metadata, so "
+            f"the {result.stored} stored episodes were reused as they are, whatever it serves now"
+        )
+    return line
+
+
+def _identity_unknown(identity: str, spec: str) -> bool:
+    """Whether the policy is a server whose identity says nothing of its code."""
+    from bench.policies.remote import identity_names_code, is_remote_spec
+
+    return is_remote_spec(spec) and not identity_names_code(identity)

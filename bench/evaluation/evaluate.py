@@ -13,13 +13,13 @@ import os
 import time
 from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 from bench.core.devices import resolve_device
-from bench.core.errors import UserError
+from bench.core.errors import UserError, choices_hint
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, REPLAN, SCENE_CATEGORIES
 from bench.policies.protocol import Policy
 from bench.policies.specs import (
@@ -49,11 +49,13 @@ def plan_episodes(
         if c != IN_DOMAIN and c not in CATEGORIES:
             raise UserError(f"unknown category {c!r} (known: {IN_DOMAIN}, {', '.join(CATEGORIES)})")
         if c != IN_DOMAIN and c not in suite.categories:
-            raise UserError(f"category {c!r} is not in suite {suite.path}")
+            known = [IN_DOMAIN, *suite.categories]
+            raise UserError(f"category {c!r} is not in suite {suite.path}{choices_hint(c, known)}")
     task_list = list(tasks) if tasks else list(suite.tasks)
     for t in task_list:
         if t not in suite.tasks:
-            raise UserError(f"task {t!r} is not in suite {suite.path}")
+            hint = choices_hint(t, suite.tasks)
+            raise UserError(f"task {t!r} is not in suite {suite.path}{hint}")
     jobs: list[Job] = []
     for task in task_list:
         perturbed = [v for c in cats if c != IN_DOMAIN for v in suite.variants(task, c)]
@@ -123,6 +125,25 @@ def _run_job(variant_id: str, arm: str, replan: int) -> EpisodeOutcome:
     return out
 
 
+@dataclass(frozen=True)
+class EvalResult:
+    """What one `evaluate_run` did, for the line `eval` prints.
+
+    Attributes:
+        run_id: the run evaluated into.
+        planned: the episodes the selection asks for.
+        stored: those already in the store when it started (kept as they are).
+        evaluated: those it ran now (the rest, and with `retry_errors` the stored errors).
+        identity: the policy's identity in the run config (`policy_identity`).
+    """
+
+    run_id: str
+    planned: int
+    stored: int
+    evaluated: int
+    identity: str
+
+
 def evaluate(
     suite_path: str | Path,
     policy_spec: str,
@@ -150,19 +171,45 @@ def evaluate(
     evaluates only the episodes not yet recorded; with `retry_errors`, also those recorded with
     an error (their records are replaced).
     """
+    return evaluate_run(
+        suite_path, policy_spec, results_dir, name, config, categories, tasks, workers,
+        clean_arm, progress, replan, device, retry_errors,
+    ).run_id  # fmt: skip
+
+
+def evaluate_run(
+    suite_path: str | Path,
+    policy_spec: str,
+    results_dir: str | Path,
+    name: str,
+    config: dict[str, Any] | None = None,
+    categories: list[str] | None = None,
+    tasks: list[str] | None = None,
+    workers: int = 1,
+    clean_arm: bool = True,
+    progress: bool = True,
+    replan: int = REPLAN,
+    device: str = "cpu",
+    retry_errors: bool = False,
+    connect_timeout: float | None = None,
+) -> EvalResult:
+    """`evaluate`, returning what it did: how many episodes were stored already and how many
+    it evaluated. `connect_timeout` bounds how long the first connection to a policy server
+    waits for it to accept (None: the client's default, bench/policies/remote.py)."""
     from bench.sim.env import check_robots
 
     device = resolve_device(device)
     suite = load_suite(suite_path)
     jobs = plan_episodes(suite, categories, tasks, clean_arm)
     check_robots(suite, sorted({v.task for v, _ in jobs}))  # before a worker builds a scene
-    built = prepare_policy(policy_spec, suite)
+    built = prepare_policy(policy_spec, suite, connect_timeout=connect_timeout)
     store = Store(results_dir)
     seed = checkpoint_training_seed(policy_spec)
+    identity = policy_identity(policy_spec, built)
     run_config = {
         **({"seed": seed} if seed is not None else {}),  # the table pools runs by it
         **(config or {}),
-        "policy": policy_identity(policy_spec, built),
+        "policy": identity,
         "replan": replan,
         "categories": sorted(categories) if categories else None,
         "tasks": sorted(tasks) if tasks else None,
@@ -171,6 +218,8 @@ def evaluate(
     run_id = store.ensure_run(name, run_config, policy_spec, suite.path, suite.raw_hash)
     done = store.recorded_keys(run_id, include_errors=not retry_errors)
     todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
+    planned = {(v.id, arm) for v, arm in jobs}
+    stored = len(planned & store.recorded_keys(run_id, include_errors=True))
     store.set_status(run_id, "running")
     try:
         _execute(
@@ -184,7 +233,7 @@ def evaluate(
     out = Path(results_dir) / "eval" / f"{name}-{run_id}"
     out.mkdir(parents=True, exist_ok=True)
     write_eval_info(store, run_id, out / "eval_info.json")
-    return run_id
+    return EvalResult(run_id, len(jobs), stored, len(todo), identity)
 
 
 def _execute(
@@ -202,6 +251,8 @@ def _execute(
 ) -> None:
     from tqdm import tqdm
 
+    if not todo:  # a finished run: no scene to build, no policy to load
+        return
     serial = workers <= 1 or len(todo) <= 1
     if serial:  # the policy and the scenes load before the bar, which a failure never shows
         _init_worker(str(suite.path), policy_spec, policy=built, device=device)

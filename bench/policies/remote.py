@@ -15,6 +15,7 @@ as a policy error of that episode; the next episode connects again.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, urlsplit
@@ -31,6 +32,13 @@ if TYPE_CHECKING:
 Sizes = dict[str, tuple[int, int]]  # camera name -> (height, width)
 
 DEFAULT_TIMEOUT_S = 60.0  # per connection attempt and per reply; a first query may compile
+# How long a first connection retries a server that refuses it: one started at the same time
+# may still be loading its weights. Later reconnections do not wait (a server that went away
+# mid-evaluation is an error of that episode at once).
+DEFAULT_CONNECT_TIMEOUT_S = 60.0
+RETRY_FIRST_S, RETRY_MAX_S = 0.1, 2.0  # backoff between refused attempts: doubling, capped
+# What a server's metadata may say identifies the policy it serves (besides our own `policy`).
+IDENTITY_KEYS = ("name", "policy_id", "weights_hash", "hash")
 ACTION_DIMS = {"pd_ee_delta_pos": 4}  # control mode -> actions per step
 # Observation keys, named as openpi's LIBERO example client names them.
 IMAGE_KEYS = {"third_person": "observation/image", "wrist": "observation/wrist_image"}
@@ -165,11 +173,19 @@ def _parse_timeout(remote: RemoteSpec, query: str) -> float:
 def remote_identity(spec: RemoteSpec, metadata: dict[str, Any]) -> str:
     """The run identity of a served policy: the address, followed by `#` + what the server's
     metadata says it serves: our servers' `policy` (the served spec's own identity), else
-    openpi-style `name` and `weights_hash` where it has them."""
+    openpi-style `name`, `policy_id`, `weights_hash` and `hash` where it has them."""
     if _text(metadata, "policy"):
         return f"{spec.url}#{metadata['policy']}"
-    told = [f"{k}={metadata[k]}" for k in ("name", "weights_hash") if _text(metadata, k)]
+    told = [f"{k}={metadata[k]}" for k in IDENTITY_KEYS if _text(metadata, k)]
     return spec.url + (f"#{','.join(told)}" if told else "")
+
+
+def identity_names_code(identity: str) -> bool:
+    """Whether a `remote_identity` says what is served beyond a name (from our `policy`, or a
+    `policy_id`, `weights_hash` or `hash`): without it, a rerun against an edited server cannot
+    tell the difference and resumes the stored episodes."""
+    told = identity.partition("#")[2]
+    return bool(told) and not all(part.startswith("name=") for part in told.split(","))
 
 
 def _text(metadata: dict[str, Any], key: str) -> bool:
@@ -191,14 +207,23 @@ class RemotePolicy:
         spec: the parsed spec.
         control_mode: the suite's control mode: replies must have its number of actions per step.
         image_sizes: the suite's camera sizes, checked against the server's `image_sizes`.
+        connect_timeout: seconds the first connection retries a refused one (with backoff)
+            before giving up; None: DEFAULT_CONNECT_TIMEOUT_S.
     """
 
     needs_privileged = False  # only images, proprio and the instruction travel
 
     def __init__(
-        self, spec: RemoteSpec, control_mode: str | None = None, image_sizes: Sizes | None = None
+        self,
+        spec: RemoteSpec,
+        control_mode: str | None = None,
+        image_sizes: Sizes | None = None,
+        connect_timeout: float | None = None,
     ) -> None:
         self.spec, self.control_mode, self.image_sizes = spec, control_mode, image_sizes
+        self.connect_timeout = (
+            DEFAULT_CONNECT_TIMEOUT_S if connect_timeout is None else connect_timeout
+        )
         self.action_dim = ACTION_DIMS.get(control_mode) if control_mode else None
         self.name, self.needs_images = "remote", True  # until the server's metadata says more
         self.metadata: dict[str, Any] = {}
@@ -231,15 +256,37 @@ class RemotePolicy:
             ws, self._ws = self._ws, None
             ws.close()
 
-    def _connect(self) -> None:
+    def _open(self) -> Any:
+        """One connection attempt."""
         from websockets.sync.client import connect
 
         # As openpi's client: no compression, no message size limit. No keepalive pings: a
         # server busy in a long first inference would miss them; the timeout covers a dead one.
         # `__enter__` gives the connection with websockets before and after 17.1 (which wants
         # connect() in a `with`); it is closed by `close`.
-        ws = connect(self.spec.url, compression=None, max_size=None, open_timeout=self.spec.timeout,
-                     ping_interval=None, proxy=None).__enter__()  # fmt: skip
+        return connect(self.spec.url, compression=None, max_size=None,
+                       open_timeout=self.spec.timeout, ping_interval=None,
+                       proxy=None).__enter__()  # fmt: skip
+
+    def _open_waiting(self) -> Any:
+        """A connection; before the server was ever reached, a refused attempt is retried with
+        backoff for `connect_timeout` seconds, then its error is raised."""
+        if self.identity is not None:
+            return self._open()
+        deadline = time.monotonic() + self.connect_timeout
+        pause = RETRY_FIRST_S
+        while True:
+            try:
+                return self._open()
+            except ConnectionRefusedError:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise
+                time.sleep(min(pause, left))
+                pause = min(2 * pause, RETRY_MAX_S)
+
+    def _connect(self) -> None:
+        ws = self._open_waiting()
         try:
             first = ws.recv(timeout=self.spec.timeout)
             metadata = unpack(first) if isinstance(first, bytes) else first
@@ -316,12 +363,15 @@ def _closing(err: Exception) -> str:
     return f"{name} {frame.code}" + (f": {frame.reason}" if frame.reason else "")
 
 
-def open_remote(spec: RemoteSpec, suite: Suite | None = None) -> RemotePolicy:
-    """The client of `spec`, checked against the suite's cameras and control mode if given."""
+def open_remote(
+    spec: RemoteSpec, suite: Suite | None = None, connect_timeout: float | None = None
+) -> RemotePolicy:
+    """The client of `spec`, checked against the suite's cameras and control mode if given; its
+    first connection waits up to `connect_timeout` s for a server that refuses it."""
     if suite is None:
-        return RemotePolicy(spec)
+        return RemotePolicy(spec, connect_timeout=connect_timeout)
     arguments = factory_arguments(suite)
-    return RemotePolicy(spec, arguments["control_mode"], arguments["image_sizes"])
+    return RemotePolicy(spec, arguments["control_mode"], arguments["image_sizes"], connect_timeout)
 
 
 def connected(policy: object) -> RemotePolicy:
@@ -331,5 +381,8 @@ def connected(policy: object) -> RemotePolicy:
     if policy.identity is None:
         err = policy.error
         why = f"{type(err).__name__}: {err}" if err is not None else "never connected"
-        raise policy.spec.fail(f"the policy server cannot be used ({why})")
+        waited = ""
+        if isinstance(err, ConnectionRefusedError) and policy.connect_timeout > 0:
+            waited = f"; retried for {policy.connect_timeout:g} s, see eval --connect-timeout"
+        raise policy.spec.fail(f"the policy server cannot be used ({why}){waited}")
     return policy
