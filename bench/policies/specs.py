@@ -196,8 +196,7 @@ def default_run_name(spec: str) -> str:
     """A run name for `eval` without `--name`: a checkpoint's directory name, for an import
     spec `module.factory` with its options (`example_policy.make_policy-speed=0.5`; a file's
     module is its name without `.py`), for a policy server its address (`ws-127.0.0.1_8000`);
-    the name
-    becomes part of an output directory, so characters outside [\\w.=-] are replaced."""
+    the name becomes part of an output directory, so characters outside [\\w.=-] are replaced."""
     remote = parse_remote_spec(spec)
     if remote is not None:  # ws://127.0.0.1:8000 -> ws-127.0.0.1_8000
         return re.sub(r"[^\w.=-]+", "_", remote.url.replace("://", "-", 1)).strip("_")
