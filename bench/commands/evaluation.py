@@ -8,6 +8,7 @@ import sys
 from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.vocabulary import REPLAN
+from bench.tracking import TrackingOptions, WandbSettings, add_tracking_options, wandb_settings
 
 EXIT_EPISODE_ERRORS = 3
 """Exit status of `eval` when any episode of the run ended in an error (as opposed to 2: a bad
@@ -68,8 +69,35 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="evaluate again the recorded episodes that ended in an error (a policy server that "
         "went away, a crash); their records are replaced",
     )
+    add_tracking_options(p)
     add_progress_option(p)
     p.set_defaults(func=cmd_eval)
+
+
+def _log(args: argparse.Namespace, name: str, run_id: str, wandb: WandbSettings | None) -> None:
+    """The run's success per category and level into RESULTS/tensorboard/<name>/eval (and W&B
+    with --track); a checkpoint's training steps are the step."""
+    from pathlib import Path
+
+    from bench.tracking.evaluation import log_evaluation
+
+    hparams = {"run": name, "axis": args.axis, "policy": args.policy, "replan": args.replan}
+    session = Path(args.results) / "tensorboard" / name
+    options = TrackingOptions(str(session), "eval", f"{name} eval", hparams, wandb,
+                              step=_checkpoint_steps(args.policy))  # fmt: skip
+    log_evaluation(options, args.results, run_id)
+
+
+def _checkpoint_steps(policy: str) -> int:
+    """The training steps of a checkpoint directory's config, 0 for any other policy."""
+    import json
+    from pathlib import Path
+
+    config = Path(policy) / "config.json"
+    try:
+        return int(json.loads(config.read_text())["config"]["steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -78,6 +106,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from bench.store import Store
 
     name = args.name or default_run_name(args.policy)
+    wandb = wandb_settings(args)  # refused before anything runs when wandb is missing
     run_id = evaluate(
         args.suite,
         args.policy,
@@ -93,6 +122,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         retry_errors=args.retry_errors,
         progress=progress(args),
     )
+    _log(args, name, run_id, wandb)
     df = Store(args.results).episodes_df([run_id])
     ok = int(df["success"].eq(1).sum())  # an error's success is NA (every episode may be one)
     errors = df["error"].dropna()

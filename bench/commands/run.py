@@ -9,6 +9,7 @@ from typing import TextIO, cast
 
 from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
+from bench.tracking import add_tracking_options, wandb_settings
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,6 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="GPUs each teacher, cache and training job requests from Ray (--executor ray; a "
         "fraction such as 0.5 lets jobs share a GPU; default 0)",
     )  # fmt: skip
+    add_tracking_options(p)
     add_progress_option(
         p, "no live view of the jobs and their bars: one plain line per job state change, as "
         "when stdout is not a terminal",
@@ -72,7 +74,7 @@ def _run(args: argparse.Namespace) -> int:
         grid=args.grid, profile=args.profile, suite=args.suite, executor=args.executor,
         jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
         dry_run=args.dry_run, results=args.results, work=args.work, only=only, seeds=seeds,
-        device=args.device, gpus_per_train=args.gpus_per_train,
+        device=args.device, gpus_per_train=args.gpus_per_train, wandb=wandb_settings(args),
     ), out=sys.stdout if progress(args) else cast(TextIO, _NotATerminal(sys.stdout)))  # fmt: skip
     return summary.exit_code
 

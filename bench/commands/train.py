@@ -9,9 +9,13 @@ from typing import TYPE_CHECKING
 from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
+from bench.tracking import TrackingOptions, add_tracking_options, wandb_settings
 
 if TYPE_CHECKING:
     from bench.training.trainer import TrainConfig
+
+TENSORBOARD_DIR = "tensorboard"
+"""Where `train --out CKPT` writes its TensorBoard session: CKPT/tensorboard/train."""
 
 
 def parse_sets(pairs: list[str]) -> dict[str, str]:
@@ -55,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, help="checkpoint directory")
     add_device_option(p)
+    add_tracking_options(p)
     add_progress_option(p)
     p.set_defaults(func=cmd_train)
 
@@ -91,13 +96,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     from bench.training.trainer import train
 
     cfg = _config(args)
-    out = train(cfg, args.data, args.out, progress=progress(args))
+    out = train(cfg, args.data, args.out, progress=progress(args), tracking=_tracking(args, cfg))
     done = json.loads((out / "DONE").read_text())
     rate = done.get("samples_per_s")
     speed = f", {rate} samples/s" if rate else " (already finished)"
     where = f" on {done['device']}" if rate and "device" in done else ""
     print(f"checkpoint {out} (config {cfg.hash()}): {done['steps']} steps{speed}{where}")
     return 0
+
+
+def _tracking(args: argparse.Namespace, cfg: TrainConfig) -> TrackingOptions:
+    """TensorBoard in CKPT/tensorboard (and W&B with --track): the `--set` switches, the seed
+    and the profile as hyperparameters."""
+    from pathlib import Path
+
+    out = Path(args.out)
+    sets = parse_sets(args.set)
+    hparams = {"profile": cfg.profile, "seed": cfg.seed, **sets}
+    return TrackingOptions(
+        session=str(out / TENSORBOARD_DIR), kind="train", name=f"{out.name} train",
+        hparams=hparams, wandb=wandb_settings(args),
+    )  # fmt: skip
 
 
 def cmd_throughput(args: argparse.Namespace) -> int:

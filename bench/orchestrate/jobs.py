@@ -28,7 +28,8 @@ from typing import Any, Protocol
 from bench.core.errors import ConfigError, UserError
 from bench.core.files import atomic_write_text, canonical_json
 from bench.core.vocabulary import MINI_TEACHERS
-from bench.orchestrate.grid import Grid, Row
+from bench.orchestrate.grid import SWITCHES, Grid, Row
+from bench.tracking.base import TrackingOptions, WandbSettings
 
 KINDS = ("collect", "teacher", "cache", "train", "eval")
 KEY_CHARS = 16  # hex characters of a job key (64 bits)
@@ -253,6 +254,8 @@ class PlanSettings:
     job runs); like threads, it is a parameter, not an input, so it changes no key."""
     gpus_per_train: float = 0.0
     """GPUs each teacher, cache and training job requests from Ray."""
+    wandb: WandbSettings | None = None
+    """Also log the training and evaluation jobs to W&B (`--track`); a parameter, not an input."""
 
 
 def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
@@ -345,7 +348,8 @@ def _train_job(
         inputs=inputs, deps=deps, output=str(out), ledger_dir=str(s.layout.work_ledger.dir),
         params={"profile": s.profile, "switches": switches, "data_dir": collect.output,
                 "out_dir": str(out), "config_hash": cfg_hash, "threads": s.threads,
-                "device": s.device},
+                "device": s.device,
+                "tracking": tracking(s, row, seed, "train", resolved).to_dict()},
         cpus=s.threads, gpus=s.gpus_per_train,
     )  # fmt: skip
 
@@ -376,9 +380,34 @@ def _eval_job(
                 "results_dir": str(s.layout.results), "name": row.name, "config": config,
                 "categories": categories, "workers": ev.workers, "clean_arm": ev.clean_arm,
                 "replan": ev.replan, "train_ledger": train.ledger_dir if train else None,
-                "train_key": train.key if train else None},
+                "train_key": train.key if train else None,
+                "tracking": tracking(s, row, seed, "eval",
+                                     train.inputs["config"] if train else None).to_dict()},
         cpus=ev.workers,
     )  # fmt: skip
+
+
+def tracking(
+    s: PlanSettings, row: Row, seed: int | None, kind: str, resolved: dict[str, Any] | None
+) -> TrackingOptions:
+    """Where a grid job logs: the session `WORK/tensorboard/<grid>-<profile>/<row>/s<seed>`
+    (one per row and seed; `<row>` alone for an untrained reference), W&B group the grid."""
+    experiment = f"{s.grid.path.stem}-{s.profile}"
+    session = s.layout.work / "tensorboard" / experiment / row.name
+    hparams: dict[str, Any] = {"row": row.name, "axis": row.axis}
+    if seed is not None:
+        session, hparams["seed"] = session / f"s{seed}", seed
+    if resolved is None:
+        hparams["policy"] = row.policy
+    else:  # every switch from the resolved config, so each trained row shows every one
+        flat = {**resolved.get("model", {}), **{k: v for k, v in resolved.items() if k != "model"}}
+        hparams |= {name: flat[name] for name in SWITCHES if name in flat}
+    wandb = s.wandb
+    if wandb is not None and wandb.group is None:
+        wandb = WandbSettings(wandb.project, wandb.entity, experiment)
+    name = " ".join([row.name, *([] if seed is None else [f"s{seed}"]), kind])
+    steps = int(resolved.get("steps", 0)) if resolved else 0
+    return TrackingOptions(str(session), kind, name, hparams, wandb, steps)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from bench.core.errors import UserError
 from bench.core.paths import REPO
 from bench.core.versions import package_versions, source_hash
 from bench.orchestrate.jobs import Job, Ledger, Probe
+from bench.tracking.base import TrackingOptions
 
 # The source each job kind runs: editing any of it changes the keys of that kind's jobs.
 CODE: dict[str, tuple[str, ...]] = {
@@ -187,7 +188,8 @@ def _run_train(p: dict[str, Any]) -> dict[str, Any]:
             "the profile or the training code was edited during the run; rerun "
             "`perturbation-suite run` to replan"
         )
-    checkpoint = Path(train(cfg, Path(p["data_dir"]), Path(p["out_dir"]), progress=True))
+    checkpoint = Path(train(cfg, Path(p["data_dir"]), Path(p["out_dir"]), progress=True,
+                            tracking=_tracking(p)))  # fmt: skip
     if not (checkpoint / DONE_MARKER).is_file():
         raise UserError(f"training returned without a {DONE_MARKER} marker in {checkpoint}")
     done = json.loads((checkpoint / DONE_MARKER).read_text() or "{}")
@@ -213,4 +215,14 @@ def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
         store.close()
     if status != "done":
         raise UserError(f"evaluation {p['name']} ended with run {run_id} in status {status!r}")
+    options = _tracking(p)
+    if options is not None:
+        from bench.tracking.evaluation import log_evaluation
+
+        log_evaluation(options, p["results_dir"], run_id)
     return {"run_id": run_id}
+
+
+def _tracking(p: dict[str, Any]) -> TrackingOptions | None:
+    """The job's tracking options (TensorBoard session, W&B settings), if it carries them."""
+    return TrackingOptions.from_dict(p["tracking"]) if p.get("tracking") else None

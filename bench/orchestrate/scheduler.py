@@ -39,6 +39,7 @@ from bench.orchestrate.jobs import (
     assess,
     build_graph,
 )
+from bench.tracking.base import WandbSettings
 
 EXECUTORS = ("local", "ray")
 POLL_S = 0.5  # scheduler tick: event wait, view refresh
@@ -78,6 +79,8 @@ class RunArgs:
     """torch device of the teacher, cache and training jobs: cpu, cuda or auto."""
     gpus_per_train: float = 0.0
     """GPUs each teacher, cache and training job requests from Ray (a fraction shares one)."""
+    wandb: WandbSettings | None = None
+    """`--track`: the training and evaluation jobs also log to W&B (TensorBoard always)."""
 
 
 @dataclass
@@ -131,7 +134,7 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
         grid=grid, profile=args.profile or grid.profile, suite=_suite_path(args, grid),
         layout=Layout(args.work, args.results), threads=threads_per_job(args.jobs),
         only=tuple(args.only), seeds=_seeds(args.seeds), device=args.device,
-        gpus_per_train=args.gpus_per_train,
+        gpus_per_train=args.gpus_per_train, wandb=args.wandb,
     )  # fmt: skip
     if args.dry_run:
         graph = build_graph(settings, backend)

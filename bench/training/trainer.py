@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import TYPE_CHECKING, Any, get_type_hints
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -40,10 +40,14 @@ from bench.core.schedules import warmup_then_cosine
 from bench.data.episodes import load_meta
 from bench.data.windows import WindowDataset
 from bench.teachers.cache import TeacherCache
+from bench.tracking import training as tracked
 from bench.training.augment import color_jitter, random_shift
 from bench.training.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
 from models.registry import build_policy
+
+if TYPE_CHECKING:
+    from bench.tracking import TrackingOptions
 
 ADAM_BETAS = (0.9, 0.95)
 CHECKPOINT_FORMAT = "arps-bench-checkpoint/1"
@@ -271,12 +275,14 @@ def train(
     out_dir: Path,
     progress: bool = True,
     on_step: Callable[[int], None] | None = None,
+    tracking: TrackingOptions | None = None,
 ) -> Path:
     """Trains `cfg` on the train split of `data_dir` into `out_dir` and returns it.
 
     A finished checkpoint of the same config is returned at once; a partial one is resumed; a
     checkpoint of another config is refused (UserError), never overwritten. `on_step(step)` is
-    called after every completed step.
+    called after every completed step. With `tracking`, every metrics line and sensitivity
+    probe also goes to TensorBoard (and W&B) (`bench.tracking`).
     """
     out_dir = Path(out_dir)
     if _finished(out_dir, cfg):
@@ -301,6 +307,7 @@ def train(
         progress=progress,
         on_step=on_step,
         probe=probe,
+        tracking=tracking,
     )
 
 
@@ -326,6 +333,7 @@ def fit(
     progress: bool = True,
     on_step: Callable[[int], None] | None = None,
     probe: Any = None,
+    tracking: TrackingOptions | None = None,
 ) -> Path:
     """The loop of `train` on any dataset with the WindowDataset contract (`len`, `ds[i]`).
 
@@ -340,6 +348,7 @@ def fit(
     _write_config(out_dir, cfg, trainer, normalization, data_info or {})
     start = trainer.resume(out_dir / "train_state.safetensors")
     log = MetricsLog(out_dir / "metrics.jsonl", keep_through=start)
+    tracker = tracked.open_training_tracker(tracking, cfg.to_dict(), start)
     bar = _progress_bar(cfg.steps, start, progress)
     window: list[dict[str, float]] = []
     t_window, t_run = time.perf_counter(), time.perf_counter()
@@ -354,6 +363,8 @@ def fit(
                 "samples_per_s": len(window) * cfg.batch_size / (now - t_window),
             }
             log.write(row)
+            if tracker is not None:
+                tracker.log_scalars(tracked.train_tags(log.last), done)
             if bar is not None:
                 bar.set_postfix({k: f"{v:.3g}" for k, v in row.items() if k not in ("step", "lr")})
             window, t_window = [], now
@@ -362,7 +373,7 @@ def fit(
         if cfg.snapshot_every and done % cfg.snapshot_every == 0:
             with trainer.evaluated_weights():
                 _save_snapshot(trainer, out_dir, done)
-                _log_sensitivity(trainer, probe, out_dir, done)
+                _track(tracker, _log_sensitivity(trainer, probe, out_dir, done), done)
         if bar is not None:
             bar.update(1)
         if on_step is not None:
@@ -373,7 +384,7 @@ def fit(
     trained = cfg.steps - start
     with trainer.evaluated_weights():
         if trained and not (cfg.snapshot_every and cfg.steps % cfg.snapshot_every == 0):
-            _log_sensitivity(trainer, probe, out_dir, cfg.steps)
+            _track(tracker, _log_sensitivity(trainer, probe, out_dir, cfg.steps), cfg.steps)
         _save_atomic(trainer.model.inference_state_dict(), out_dir / "model.safetensors", {})
     summary = {
         "steps": cfg.steps,
@@ -384,6 +395,7 @@ def fit(
         "final": log.last,
     }
     atomic_write_json(out_dir / "DONE", summary, indent=2)
+    tracked.finish_training(tracker, tracking, cfg.steps)
     return out_dir
 
 
@@ -700,15 +712,23 @@ def _generator(seed: int, stream: str, index: int) -> torch.Generator:
 PROBE_WINDOWS = 128
 
 
-def _log_sensitivity(trainer: Trainer, probe: Any, out_dir: Path, step: int) -> None:
-    """Appends the model's input sensitivity on `probe` windows to sensitivity.jsonl."""
+def _log_sensitivity(trainer: Trainer, probe: Any, out_dir: Path, step: int) -> Any:
+    """Appends the model's input sensitivity on `probe` windows to sensitivity.jsonl and
+    returns the report (None without a probe)."""
     if probe is None or len(probe) < 2:
-        return
+        return None
 
     report = measure(trainer.model, draw_windows(probe, PROBE_WINDOWS, trainer.cfg.seed))
     path = out_dir / "sensitivity.jsonl"
     rows = _jsonl_rows_through(path, step - 1)  # a resume recomputes the rest
     _write_jsonl_atomic(path, [*rows, {"step": step, **report.to_dict()}])
+    return report
+
+
+def _track(tracker: Any, report: Any, step: int) -> None:
+    """Sends a sensitivity report's figures to the tracker, when there are both."""
+    if tracker is not None and report is not None:
+        tracker.log_scalars(tracked.sensitivity_tags(report.flat()), step)
 
 
 def _jsonl_rows_through(path: Path, last_step: int) -> list[dict[str, Any]]:

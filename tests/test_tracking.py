@@ -1,0 +1,177 @@
+"""Experiment tracking: TensorBoard event files of trainings and evaluations, read back with
+TensorBoard's own reader; W&B runs in offline mode, read back from the offline run file."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from synthetic import NORMALIZATION, SyntheticWindows
+from synthetic_store import fill_seeds, rate_string
+from test_train import Killed, tiny_cfg
+
+from bench.cli import main
+from bench.core.errors import UserError
+from bench.store import Store
+from bench.tracking import TrackingOptions, WandbSettings, require_wandb
+from bench.tracking.evaluation import log_evaluation
+from bench.training.trainer import fit
+
+
+def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar tag of a TensorBoard run directory: tag -> [(step, value), ...]."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir))
+    acc.Reload()
+    return {t: [(e.step, e.value) for e in acc.Scalars(t)] for t in acc.Tags()["scalars"]}
+
+
+def session_hparams(session: Path) -> dict:
+    """The hyperparameters of a TensorBoard session directory (its session_start_info)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    acc = EventAccumulator(str(session))
+    acc.Reload()
+    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    data = plugin_data_pb2.HParamsPluginData.FromString(content)
+    values = data.session_start_info.hparams
+    return {k: getattr(v, v.WhichOneof("kind")) for k, v in values.items()}
+
+
+def options(tmp_path: Path, **kw) -> TrackingOptions:
+    kw = {"hparams": {"row": "default", "seed": 0}, **kw}
+    return TrackingOptions(str(tmp_path / "tb" / "default" / "s0"), "train", "default s0 train", **kw)
+
+
+def test_a_30_step_training_logs_the_action_loss_at_every_logged_step(tmp_path: Path) -> None:
+    cfg = tiny_cfg(steps=30, log_every=3, ckpt_every=10)
+    out = fit(cfg, SyntheticWindows(n=12, size=32), tmp_path / "ck", NORMALIZATION,
+              progress=False, tracking=options(tmp_path))  # fmt: skip
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [row["step"] for row in lines] == list(range(3, 31, 3))
+    logged = scalars(tmp_path / "tb" / "default" / "s0" / "train")
+    for tag, key in (("loss/action", "action"), ("loss/total", "loss"), ("train/lr", "lr")):
+        assert [step for step, _ in logged[tag]] == [row["step"] for row in lines], tag
+        for (_, value), row in zip(logged[tag], lines, strict=True):
+            assert value == pytest.approx(row[key], rel=1e-5, abs=1e-6), tag
+    assert "loss/video" in logged and "train/samples_per_s" in logged
+    assert session_hparams(tmp_path / "tb" / "default" / "s0") == {"row": "default", "seed": 0}
+
+
+def test_tracking_leaves_the_training_bit_identical(tmp_path: Path) -> None:
+    windows = SyntheticWindows(n=12, size=32)
+    cfg = tiny_cfg(steps=4)
+    plain = fit(cfg, windows, tmp_path / "plain", NORMALIZATION, progress=False)
+    tracked = fit(cfg, windows, tmp_path / "tracked", NORMALIZATION, progress=False,
+                  tracking=options(tmp_path))  # fmt: skip
+    for name in ("model.safetensors", "train_state.safetensors"):
+        a, b = load_file(str(plain / name)), load_file(str(tracked / name))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
+
+    def losses(run: Path) -> list[dict]:
+        rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+        return [{k: v for k, v in r.items() if k != "samples_per_s"} for r in rows]
+
+    assert losses(plain) == losses(tracked)
+    assert json.loads((plain / "config.json").read_text())["hash"] == cfg.hash()
+    assert json.loads((tracked / "config.json").read_text())["hash"] == cfg.hash()
+
+
+def test_a_resumed_training_shows_each_step_once(tmp_path: Path) -> None:
+    windows = SyntheticWindows(n=12, size=32)
+
+    def kill_after_step_3(step: int) -> None:
+        if step == 3:
+            raise Killed  # after the step-2 checkpoint: steps 3 is logged, then recomputed
+
+    with pytest.raises(Killed):
+        fit(tiny_cfg(), windows, tmp_path / "ck", NORMALIZATION, progress=False,
+            on_step=kill_after_step_3, tracking=options(tmp_path))  # fmt: skip
+    fit(tiny_cfg(), windows, tmp_path / "ck", NORMALIZATION, progress=False,
+        tracking=options(tmp_path))  # fmt: skip
+    steps = [s for s, _ in scalars(tmp_path / "tb" / "default" / "s0" / "train")["loss/action"]]
+    assert steps == [1, 2, 3, 4, 5, 6]
+
+
+def stored_run(results: Path) -> str:
+    store = Store(results)
+    cells = {
+        ("A", "in_domain", 0, "perturbed"): rate_string(8, 10),
+        ("A", "light", 2, "perturbed"): rate_string(3, 10),
+        ("A", "light", 4, "perturbed"): rate_string(1, 10),
+        ("A", "light", 2, "clean"): rate_string(9, 10),
+        ("A", "light", 4, "clean"): rate_string(9, 10),
+    }
+    ids = fill_seeds(store, {"default": ("default", {0: cells})})
+    store.close()
+    return ids["default", 0]
+
+
+def test_an_evaluation_logs_success_per_category_and_level_and_its_switches(
+    tmp_path: Path,
+) -> None:
+    results = tmp_path / "results"
+    run_id = stored_run(results)
+    opts = TrackingOptions(str(tmp_path / "tb" / "default" / "s0"), "eval", "default s0 eval",
+                           {"row": "default", "seed": 0, "teacher": "jepa-mini"}, step=30)  # fmt: skip
+    metrics = log_evaluation(opts, results, run_id)
+    logged = scalars(tmp_path / "tb" / "default" / "s0" / "eval")
+    expected = {"success/in_domain": 0.8, "success/total": 0.2, "success/clean": 0.9,
+                "success/light": 0.2, "success/light/L2": 0.3, "success/light/L4": 0.1,
+                "clean/light": 0.9}  # fmt: skip
+    for tag, value in expected.items():
+        assert metrics[tag] == pytest.approx(value)
+        assert logged[tag] == [(30, pytest.approx(value))], tag
+    assert session_hparams(tmp_path / "tb" / "default" / "s0") == {
+        "row": "default", "seed": 0, "teacher": "jepa-mini", "run_id": run_id,
+    }  # fmt: skip
+
+
+needs_wandb = pytest.mark.skipif(
+    importlib.util.find_spec("wandb") is None, reason="needs the optional wandb extra"
+)
+
+
+@needs_wandb
+def test_track_logs_the_same_to_wandb_offline(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from wandb_offline import offline_run
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb-dir"))
+    cfg = tiny_cfg(steps=6, log_every=2)
+    session = tmp_path / "tb" / "default" / "s0"
+    opts = TrackingOptions(str(session), "train", "default s0 train", {"row": "default"},
+                           WandbSettings(project="p", group="arps-quick"))  # fmt: skip
+    out = fit(cfg, SyntheticWindows(n=12, size=32), tmp_path / "ck", NORMALIZATION,
+              progress=False, tracking=opts)  # fmt: skip
+    run = offline_run(session)
+    assert (run["name"], run["group"], run["job_type"]) == ("default s0 train", "arps-quick", "train")
+    assert run["config"]["steps"] == 6 and run["config"]["row"] == "default"
+    assert run["config"]["model"]["width"] == 16  # the resolved config, nested
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert sorted(run["history"]) == [row["step"] for row in lines] == [2, 4, 6]
+    for row in lines:
+        assert run["history"][row["step"]]["loss/action"] == pytest.approx(row["action"], 1e-5)
+
+
+def test_track_without_wandb_is_refused_with_the_install_command(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "wandb" else real(name, *a))  # fmt: skip
+    with pytest.raises(UserError, match=r"pip install 'arps-bench\[wandb\]'"):
+        require_wandb()
+    args = ["train", "--data", "nowhere", "--out", "x", "--track"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "--track" in err and "pip install 'arps-bench[wandb]'" in err
