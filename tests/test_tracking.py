@@ -46,7 +46,8 @@ def session_hparams(session: Path) -> dict:
 
 def options(tmp_path: Path, **kw) -> TrackingOptions:
     kw = {"hparams": {"row": "default", "seed": 0}, **kw}
-    return TrackingOptions(str(tmp_path / "tb" / "default" / "s0"), "train", "default s0 train", **kw)
+    session = str(tmp_path / "tb" / "default" / "s0")
+    return TrackingOptions(session, "train", "default s0 train", **kw)
 
 
 def test_a_30_step_training_logs_the_action_loss_at_every_logged_step(tmp_path: Path) -> None:
@@ -118,8 +119,9 @@ def test_an_evaluation_logs_success_per_category_and_level_and_its_switches(
 ) -> None:
     results = tmp_path / "results"
     run_id = stored_run(results)
-    opts = TrackingOptions(str(tmp_path / "tb" / "default" / "s0"), "eval", "default s0 eval",
-                           {"row": "default", "seed": 0, "teacher": "jepa-mini"}, step=30)  # fmt: skip
+    hparams = {"row": "default", "seed": 0, "teacher": "jepa-mini"}
+    session = str(tmp_path / "tb" / "default" / "s0")
+    opts = TrackingOptions(session, "eval", "default s0 eval", hparams, step=30)
     metrics = log_evaluation(opts, results, run_id)
     logged = scalars(tmp_path / "tb" / "default" / "s0" / "eval")
     expected = {"success/in_domain": 0.8, "success/total": 0.2, "success/clean": 0.9,
@@ -154,7 +156,9 @@ def test_track_logs_the_same_to_wandb_offline(
     out = fit(cfg, SyntheticWindows(n=12, size=32), tmp_path / "ck", NORMALIZATION,
               progress=False, tracking=opts)  # fmt: skip
     run = offline_run(session)
-    assert (run["name"], run["group"], run["job_type"]) == ("default s0 train", "arps-quick", "train")
+    assert (run["name"], run["group"], run["job_type"]) == (
+        "default s0 train", "arps-quick", "train",
+    )  # fmt: skip
     assert run["config"]["steps"] == 6 and run["config"]["row"] == "default"
     assert run["config"]["model"]["width"] == 16  # the resolved config, nested
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
