@@ -179,3 +179,37 @@ def test_track_without_wandb_is_refused_with_the_install_command(
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "--track" in err and "pip install 'arps-bench[wandb]'" in err
+
+
+def test_grid_jobs_log_under_readable_names_and_tracking_changes_no_key(tmp_path: Path) -> None:
+    from test_orchestration_fakes import FakeBackend, write_grid
+
+    from bench.orchestrate.grid import load_grid
+    from bench.orchestrate.jobs import Layout, PlanSettings, build_graph
+
+    grid = load_grid(write_grid(tmp_path))
+    layout = Layout(tmp_path / "runs", tmp_path / "results")
+    backend = FakeBackend(log=str(tmp_path / "exec.log"))
+    plain = build_graph(PlanSettings(grid, "quick", Path(grid.suite), layout), backend)
+    tracked = build_graph(PlanSettings(grid, "quick", Path(grid.suite), layout,
+                                       wandb=WandbSettings(entity="lab")), backend)  # fmt: skip
+    assert list(plain.jobs) == list(tracked.jobs)  # the same keys
+    jobs = {job.slot: job for job in tracked.jobs.values()}
+    root = layout.work / "tensorboard" / "grid-quick"
+    train = TrackingOptions.from_dict(jobs["train/states_16/s0"].params["tracking"])
+    ev = TrackingOptions.from_dict(jobs["eval/states_16/s0"].params["tracking"])
+    oracle = TrackingOptions.from_dict(jobs["eval/oracle"].params["tracking"])
+    assert train.session == ev.session == str(root / "states_16" / "s0")
+    assert (train.kind, train.name, ev.name) == ("train", "states_16 s0 train", "states_16 s0 eval")
+    assert train.hparams == ev.hparams
+    assert train.hparams["num_state_tokens"] == 16 and train.hparams["seed"] == 0
+    assert train.hparams["row"] == "states_16" and train.hparams["axis"] == "state_capacity"
+    assert train.wandb == WandbSettings(entity="lab", group="grid-quick")
+    assert (oracle.session, oracle.name) == (str(root / "oracle"), "oracle eval")
+    assert oracle.hparams == {"row": "oracle", "axis": "reference", "policy": "expert"}
+    assert (
+        TrackingOptions.from_dict(
+            {j.slot: j for j in plain.jobs.values()}["train/states_16/s0"].params["tracking"]
+        ).wandb
+        is None
+    )
