@@ -33,12 +33,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bench.commands.table import print_curves
     from bench.report.output import make_table
     from bench.report.publish import publish
 
     published = publish(args.results, args.out, args.work, args.command, args.note)
     report = make_table(published.out, published.out)
     print("\n".join(report.summary_lines()))
+    print_curves(published.out, published.out)
     print(
         f"published {published.runs} runs, {published.episodes} valid episodes "
         f"({published.evaluations_done} of {published.evaluations_planned} planned evaluations "

@@ -20,7 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "falls back to the Wilson interval and paired exact McNemar tests between checkpoints "
         "(the table says so). Also the matched clean control arm and plots. Writes "
         "OUT/ablation_table.{md,csv,tex}, OUT/ablation_seeds.csv and "
-        "OUT/ablation_{categories,levels,forest}.png.",
+        "OUT/ablation_{categories,levels,forest}.png, and OUT/ablation_curves.png (each row's "
+        "action and video loss per seed) where the runs' metrics.jsonl are found: in "
+        "RESULTS/curves/ of a published folder or beside the checkpoints.",
     )
     parser.add_argument("--results", default="results", help="results directory (store.sqlite)")
     parser.add_argument("--out", default=None, help="output directory (default: --results)")
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         report = make_table(args.results, args.out, args.reference, args.suite_hash, seeds,
                             args.against)  # fmt: skip
         print("\n".join(report.summary_lines()))
+        print_curves(args.results, args.out)
         return 0
     if seeds is None:
         raise UserError("--replicate: give the first seed set with --seeds, e.g. --seeds 0,1,2")
@@ -84,6 +87,14 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     print("wrote " + ", ".join(map(str, written)))
     return 0 if rep.holds else 1
+
+
+def print_curves(results: str, out: str | None) -> None:
+    """Draws OUT/ablation_curves.png from the runs' metrics.jsonl, or says why there is none."""
+    from bench.report.curves import write_curves
+
+    path, what = write_curves(results, out)
+    print(("wrote " if path else "note: ") + what)
 
 
 def replication_lines(rep: Replication) -> list[str]:

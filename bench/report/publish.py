@@ -4,10 +4,11 @@ clone without training anything.
 
 What is copied: the store (a consistent snapshot through SQLite's backup API, so a grid may still
 be writing to the source; one file, its write-ahead log checkpointed into it on close) and the
-grid's manifest (grid.json). Checkpoints, demonstrations and logs are not: they are large and a
-table never reads them. Paths of the machine that ran the grid are rewritten
-relative to the checkout (`suites/...`) and to the grid's work folder (`runs/...`), which is
-where the same `perturbation-suite run` command puts them by default.
+grid's manifest (grid.json), and each trained run's `metrics.jsonl` (small: the training curves,
+`curves/`) while its checkpoint is still on this machine. Checkpoints, demonstrations and logs
+are not: they are large and a table never reads them. Paths of the machine that ran the grid
+are rewritten relative to the checkout (`suites/...`) and to the grid's work folder
+(`runs/...`), which is where the same `perturbation-suite run` command puts them by default.
 
 Beside them, PROVENANCE.md and provenance.json: the command, the commits that trained and
 evaluated each run, seeds and valid episodes per run, which of the grid's jobs had finished,
@@ -29,6 +30,7 @@ from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
 from bench.core.versions import package_versions
 from bench.orchestrate.scheduler import portable
+from bench.report.curves import CURVES_DIR, FIGURE, copy_curves
 
 STORE_FILE = "store.sqlite"
 MANIFEST_FILE = "grid.json"
@@ -213,6 +215,7 @@ def publish(
     out.mkdir(parents=True, exist_ok=True)
     snapshot_store(results / STORE_FILE, out / STORE_FILE)
     atomic_write_text(out / MANIFEST_FILE, json.dumps(manifest, indent=1, sort_keys=True))
+    curves = copy_curves(results, out)
     ledgers = [results / "jobs"] + ([Path(work) / "jobs"] if work else [])
     rows = manifest["rows"]
     jobs = job_times(*ledgers)
@@ -223,7 +226,7 @@ def publish(
         "evaluations_done": sum(r.get("state") in FINISHED for r in rows),
         "evaluations_planned": len(rows), "grid_rows": rows,
         "runs": run_summaries(out / STORE_FILE), "jobs": jobs, "job_span": job_span(jobs),
-        "machine": machine(),
+        "machine": machine(), "curves": [f"{CURVES_DIR}/{c.name}" for c in curves],
     }  # fmt: skip
     atomic_write_text(out / "provenance.json", json.dumps(provenance, indent=1))
     atomic_write_text(out / "PROVENANCE.md", provenance_markdown(provenance))
@@ -231,7 +234,8 @@ def publish(
         part["valid"] for run in provenance["runs"] for key, part in run["episodes"].items()
         if key != "errors"
     )  # fmt: skip
-    files = tuple(out / f for f in (STORE_FILE, MANIFEST_FILE, "provenance.json", "PROVENANCE.md"))
+    names = (STORE_FILE, MANIFEST_FILE, "provenance.json", "PROVENANCE.md")
+    files = tuple(out / f for f in names) + tuple(curves)
     return Published(out, len(provenance["runs"]), episodes, provenance["evaluations_done"],
                       provenance["evaluations_planned"], files)  # fmt: skip
 
@@ -256,6 +260,7 @@ def provenance_markdown(p: dict[str, Any]) -> str:
         f"({p['job_span']['first_start']}) to the last one's finish, pauses between sittings "
         f"included; the jobs' own times sum to {_duration(p['job_span']['job_sum_s'])}",
         "- **Reproduce the table:** `perturbation-suite table --results <this folder>`",
+        _curves_line(p.get("curves", [])),
     ]
     if p["note"]:
         lines += ["", p["note"]]
@@ -276,6 +281,15 @@ def provenance_markdown(p: dict[str, Any]) -> str:
     lines += ["", "## Job wall times", "", "| job | started (UTC) | wall |", "|---|---|---|"]
     lines += [f"| {j['label']} | {j['started']} | {_duration(j['wall_s'])} |" for j in p["jobs"]]
     return "\n".join(lines) + "\n"
+
+
+def _curves_line(curves: list[str]) -> str:
+    if not curves:
+        return ("- **Training curves:** none (no trained run's checkpoint, with its metrics.jsonl, "
+                "was on the machine that published)")  # fmt: skip
+    return (f"- **Training curves:** [{FIGURE}]({FIGURE}), each row's action and video loss per "
+            f"seed, drawn by `table` from the {len(curves)} runs' metrics.jsonl in "
+            f"[{CURVES_DIR}/]({CURVES_DIR}/)")  # fmt: skip
 
 
 def _count(part: dict[str, int] | None) -> str:

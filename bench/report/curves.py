@@ -1,0 +1,158 @@
+"""The training-curve figure of a grid: each row's action and video loss over the training
+steps, one thin line per seed, drawn from the runs' `metrics.jsonl`.
+
+The curves are found per trained run of the store (of the grid's manifest when there is one):
+in a published folder, `curves/<row>_s<seed>-<run_id>.jsonl` (copied there by `publish`); in a
+grid's own results folder, the `metrics.jsonl` of the checkpoint the run evaluated. A store
+whose runs have no curve anywhere gets no figure (`write_curves` says why instead).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+CURVES_DIR = "curves"
+FIGURE = "ablation_curves.png"
+PANELS = (("action", "action loss"), ("video", "video loss"))
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One trained run's logged losses."""
+
+    row: str
+    seed: int
+    run_id: str
+    source: Path
+    """The metrics.jsonl it was read from."""
+    rows: tuple[dict[str, float], ...]
+    """Its lines: `step` and every loss term."""
+
+
+def curve_name(row: str, seed: int, run_id: str) -> str:
+    """The file name of a run's curve in a published folder."""
+    return f"{row}_s{seed}-{run_id}.jsonl"
+
+
+def trained_runs(results_dir: Path) -> list[dict[str, Any]]:
+    """Run id, row, seed and policy of each trained run of the store (those of the grid's
+    manifest when the folder has one), oldest first."""
+    from bench.store import Store
+
+    store = Store(results_dir, create=False)
+    try:
+        runs = store.runs_df()
+    finally:
+        store.close()
+    chosen = _manifest_runs(results_dir)
+    out = []
+    for run in runs.itertuples(index=False):
+        config = json.loads(run.config_json)
+        seed = config.get("seed")
+        if seed is None or (chosen is not None and run.run_id not in chosen):
+            continue
+        row = str(config.get("row") or run.name)
+        out.append({"run_id": run.run_id, "row": row, "seed": int(seed), "policy": run.policy})
+    return out
+
+
+def _manifest_runs(results_dir: Path) -> set[str] | None:
+    path = results_dir / "grid.json"
+    try:
+        rows = json.loads(path.read_text())["rows"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return {r["run_id"] for r in rows if isinstance(r, dict) and r.get("run_id")}
+
+
+def find_curves(results_dir: str | os.PathLike[str]) -> list[Curve]:
+    """The curve of every trained run that has one, published or beside its checkpoint."""
+    results_dir = Path(results_dir)
+    curves = []
+    for run in trained_runs(results_dir):
+        published = results_dir / CURVES_DIR / curve_name(run["row"], run["seed"], run["run_id"])
+        beside = Path(run["policy"]) / "metrics.jsonl"
+        source = published if published.is_file() else beside
+        if source.is_file():
+            lines = tuple(read_metrics(source))
+            if lines:
+                curves.append(Curve(run["row"], run["seed"], run["run_id"], source, lines))
+    return curves
+
+
+def read_metrics(path: Path) -> Iterable[dict[str, float]]:
+    """The lines of a metrics.jsonl (a line cut by a kill is skipped)."""
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(row, dict) and "step" in row:
+            yield row
+
+
+def copy_curves(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Copies each trained run's metrics.jsonl into OUT/curves/ (for `publish`); returns the
+    copies. Runs whose checkpoint is not on this machine are left out."""
+    target = Path(out_dir) / CURVES_DIR
+    copies = []
+    for curve in find_curves(results_dir):
+        if curve.source.parent == target:
+            continue
+        target.mkdir(parents=True, exist_ok=True)
+        copy = target / curve_name(curve.row, curve.seed, curve.run_id)
+        shutil.copyfile(curve.source, copy)
+        copies.append(copy)
+    return copies
+
+
+def write_curves(
+    results_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None
+) -> tuple[Path | None, str]:
+    """Draws OUT/ablation_curves.png from the runs' curves; returns (path, what it shows), or
+    (None, why there is no figure) when no run has a curve."""
+    curves = find_curves(results_dir)
+    if not curves:
+        return None, (
+            "no training curves: no trained run of the store has a metrics.jsonl (neither "
+            f"{CURVES_DIR}/ of a published folder nor its checkpoint on this machine)"
+        )
+    path = Path(out_dir if out_dir is not None else results_dir) / FIGURE
+    draw(curves, path)
+    rows = len({c.row for c in curves})
+    return path, f"training curves of {len(curves)} runs ({rows} rows) in {path}"
+
+
+def draw(curves: list[Curve], path: Path) -> Path:
+    """Each row's action and video loss over the steps, one thin line per seed (log scale)."""
+    from bench.report.plots import plt, save_figure
+
+    rows = list(dict.fromkeys(c.row for c in curves))
+    colours = {row: plt.get_cmap("tab10")(i % 10) for i, row in enumerate(rows)}
+    panels = [(k, t) for k, t in PANELS if any(k in line for c in curves for line in c.rows)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.6), squeeze=False)
+    for ax, (key, title) in zip(axes[0], panels, strict=True):
+        for row in rows:
+            labelled = False
+            for curve in (c for c in curves if c.row == row):
+                points = [(line["step"], line[key]) for line in curve.rows if key in line]
+                if not points:
+                    continue
+                steps, values = zip(*points, strict=True)
+                seeds = sorted(c.seed for c in curves if c.row == row)
+                label = None if labelled else f"{row} (seeds {', '.join(map(str, seeds))})"
+                ax.plot(steps, values, color=colours[row], linewidth=0.8, alpha=0.8, label=label)
+                labelled = True
+        ax.set_yscale("log")
+        ax.set(title=title, xlabel="training step", ylabel=f"{key} loss (log)")
+        ax.grid(True, which="major", alpha=0.3)
+        ax.legend(fontsize=7, frameon=False)
+    fig.suptitle("Training curves: one thin line per seed", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
