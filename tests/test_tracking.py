@@ -195,7 +195,8 @@ def test_grid_jobs_log_under_readable_names_and_tracking_changes_no_key(tmp_path
                                        wandb=WandbSettings(entity="lab")), backend)  # fmt: skip
     assert list(plain.jobs) == list(tracked.jobs)  # the same keys
     jobs = {job.slot: job for job in tracked.jobs.values()}
-    root = layout.work / "tensorboard" / "grid-quick"
+    experiment = f"{tmp_path.name}-quick"  # the folder of a file named grid.yaml
+    root = layout.work / "tensorboard" / experiment
     train = TrackingOptions.from_dict(jobs["train/states_16/s0"].params["tracking"])
     ev = TrackingOptions.from_dict(jobs["eval/states_16/s0"].params["tracking"])
     oracle = TrackingOptions.from_dict(jobs["eval/oracle"].params["tracking"])
@@ -204,7 +205,7 @@ def test_grid_jobs_log_under_readable_names_and_tracking_changes_no_key(tmp_path
     assert train.hparams == ev.hparams
     assert train.hparams["num_state_tokens"] == 16 and train.hparams["seed"] == 0
     assert train.hparams["row"] == "states_16" and train.hparams["axis"] == "state_capacity"
-    assert train.wandb == WandbSettings(entity="lab", group="grid-quick")
+    assert train.wandb == WandbSettings(entity="lab", group=experiment)
     assert (oracle.session, oracle.name) == (str(root / "oracle"), "oracle eval")
     assert oracle.hparams == {"row": "oracle", "axis": "reference", "policy": "expert"}
     assert (

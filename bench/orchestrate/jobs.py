@@ -391,8 +391,10 @@ def tracking(
     s: PlanSettings, row: Row, seed: int | None, kind: str, resolved: dict[str, Any] | None
 ) -> TrackingOptions:
     """Where a grid job logs: the session `WORK/tensorboard/<grid>-<profile>/<row>/s<seed>`
-    (one per row and seed; `<row>` alone for an untrained reference), W&B group the grid."""
-    experiment = f"{s.grid.path.stem}-{s.profile}"
+    (one per row and seed; `<row>` alone for an untrained reference), W&B group the grid.
+    `<grid>` is the grid file's name, or its folder's for a file named `grid.yaml`."""
+    path = s.grid.path
+    experiment = f"{path.parent.name if path.stem == 'grid' else path.stem}-{s.profile}"
     session = s.layout.work / "tensorboard" / experiment / row.name
     hparams: dict[str, Any] = {"row": row.name, "axis": row.axis}
     if seed is not None:
