@@ -131,7 +131,7 @@ def test_an_evaluation_logs_success_per_category_and_level_and_its_switches(
         assert metrics[tag] == pytest.approx(value)
         assert logged[tag] == [(30, pytest.approx(value))], tag
     assert session_hparams(tmp_path / "tb" / "default" / "s0") == {
-        "row": "default", "seed": 0, "teacher": "jepa-mini", "run_id": run_id,
+        "row": "default", "seed": 0, "teacher": "jepa-mini",
     }  # fmt: skip
 
 

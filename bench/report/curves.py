@@ -131,6 +131,8 @@ def write_curves(
 
 def draw(curves: list[Curve], path: Path) -> Path:
     """Each row's action and video loss over the steps, one thin line per seed (log scale)."""
+    from matplotlib.ticker import FuncFormatter
+
     from bench.report.plots import plt, save_figure
 
     rows = list(dict.fromkeys(c.row for c in curves))
@@ -150,6 +152,9 @@ def draw(curves: list[Curve], path: Path) -> Path:
                 ax.plot(steps, values, color=colours[row], linewidth=0.8, alpha=0.8, label=label)
                 labelled = True
         ax.set_yscale("log")
+        plain = FuncFormatter(lambda value, _: f"{value:.3g}")
+        ax.yaxis.set_major_formatter(plain)
+        ax.yaxis.set_minor_formatter(plain)
         ax.set(title=title, xlabel="training step", ylabel=f"{key} loss (log)")
         ax.grid(True, which="major", alpha=0.3)
         ax.legend(fontsize=7, frameon=False)

@@ -65,7 +65,7 @@ def runs_table(runs: list[dict[str, Any]]) -> str:
               "Total %", "created"]  # fmt: skip
     lines = [header] + [
         [str(r["row"]), "-" if r["seed"] is None else str(r["seed"]), r["run_id"][:12],
-         str(r["commit"] or "-")[:12], r["status"], str(r["episodes"]), str(r["errors"]),
+         str(r["commit"] or "-"), r["status"], str(r["episodes"]), str(r["errors"]),
          _percent(r["in_domain"]), _percent(r["total"]), r["created"][:19]]
         for r in runs
     ]  # fmt: skip

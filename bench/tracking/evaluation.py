@@ -41,7 +41,8 @@ def log_evaluation(
     options: TrackingOptions, results_dir: str | os.PathLike[str], run_id: str
 ) -> dict[str, float]:
     """Logs the stored run's success rates as scalars and the row's switches as
-    hyperparameters; returns the logged figures."""
+    hyperparameters (the run id goes to the W&B config, not into the HParams columns); returns
+    the logged figures."""
     from bench.store import Store, eval_info
 
     store = Store(results_dir, create=False)
@@ -53,7 +54,7 @@ def log_evaluation(
     config = {**info["run"]["config"], "run_id": run_id, "policy": info["run"]["policy"]}
     tracker = open_tracker(options, config)
     try:
-        tracker.log_summary({**options.hparams, "run_id": run_id}, metrics, options.step)
+        tracker.log_summary(options.hparams, metrics, options.step)
     finally:
         tracker.close()
     return metrics
