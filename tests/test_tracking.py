@@ -214,3 +214,25 @@ def test_grid_jobs_log_under_readable_names_and_tracking_changes_no_key(tmp_path
         ).wandb
         is None
     )
+
+
+@needs_wandb
+def test_an_evaluation_logs_its_success_rates_to_wandb_offline(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from wandb_offline import offline_run
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    results = tmp_path / "results"
+    run_id = stored_run(results)
+    session = tmp_path / "tb" / "default" / "s0"
+    opts = TrackingOptions(str(session), "eval", "default s0 eval", {"row": "default", "seed": 0},
+                           WandbSettings(project="p", group="arps-quick"), step=30)  # fmt: skip
+    log_evaluation(opts, results, run_id)
+    run = offline_run(session)
+    assert (run["name"], run["group"], run["job_type"]) == ("default s0 eval", "arps-quick", "eval")
+    assert run["config"]["run_id"] == run_id and run["config"]["axis"] == "default"
+    assert run["summary"]["success/in_domain"] == pytest.approx(0.8)
+    assert run["summary"]["success/light/L4"] == pytest.approx(0.1)
+    assert run["history"][30]["success/total"] == pytest.approx(0.2)
