@@ -236,3 +236,18 @@ def test_an_evaluation_logs_its_success_rates_to_wandb_offline(
     assert run["summary"]["success/in_domain"] == pytest.approx(0.8)
     assert run["summary"]["success/light/L4"] == pytest.approx(0.1)
     assert run["history"][30]["success/total"] == pytest.approx(0.2)
+
+
+def test_train_writes_its_session_beside_the_checkpoint(tmp_path: Path) -> None:
+    from synthetic import write_synthetic_dataset
+    from test_train import TINY
+
+    data = write_synthetic_dataset(tmp_path / "data")
+    sets = sum((["--set", f"{k}={v}"] for k, v in {**TINY, "steps": 3}.items()), [])
+    out = tmp_path / "ck"
+    assert main(["train", "--data", str(data), "--out", str(out), "--no-progress", *sets]) == 0
+    hparams = session_hparams(out / "tensorboard")
+    assert hparams["profile"] == "quick" and hparams["seed"] == 0
+    assert hparams["num_state_tokens"] == 8 and hparams["steps"] == 3  # typed, as resolved
+    logged = scalars(out / "tensorboard" / "train")
+    assert [step for step, _ in logged["loss/action"]] == [1, 2, 3]

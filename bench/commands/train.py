@@ -111,8 +111,10 @@ def _tracking(args: argparse.Namespace, cfg: TrainConfig) -> TrackingOptions:
     from pathlib import Path
 
     out = Path(args.out)
-    sets = parse_sets(args.set)
-    hparams = {"profile": cfg.profile, "seed": cfg.seed, **sets}
+    resolved = {**cfg.to_dict(), **cfg.model.to_dict()}  # the switches' values, typed
+    names = [key.rpartition(".")[2] for key in parse_sets(args.set)]
+    hparams = {"profile": cfg.profile, "seed": cfg.seed}
+    hparams |= {name: resolved[name] for name in names if name in resolved}
     return TrackingOptions(
         session=str(out / TENSORBOARD_DIR), kind="train", name=f"{out.name} train",
         hparams=hparams, wandb=wandb_settings(args),
