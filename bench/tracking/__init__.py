@@ -14,6 +14,10 @@ per session with the last value of every scalar of its `train` and `eval` runs.
 
 Nothing here draws random numbers or touches a model: logging leaves a training bit-identical.
 The TensorBoard and W&B modules import their libraries when a tracker is opened.
+
+Imports: `bench.core` and, for an evaluation's figures, `bench.store`; the trainer, the grid's
+jobs and the commands import it. Its code is in no job's key (`bench.orchestrate.runners.CODE`):
+how a job logs never reruns it.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ class Tracker(Protocol):
     """Where a training or an evaluation sends its figures."""
 
     def log_scalars(self, values: Mapping[str, float], step: int) -> None:
-        """Scalars at one step; keys are tags such as `train/action` or `success/camera`."""
+        """Scalars at one step; keys are tags such as `loss/action` or `success/camera`."""
         ...
 
     def log_summary(
