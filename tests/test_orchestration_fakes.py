@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,12 +63,21 @@ def read_log(path: Path) -> list[tuple[str, str]]:
     return [(pair[0], pair[1]) for pair in pairs if len(pair) == 2]
 
 
+def _ray_node() -> str | None:
+    """The Ray node id of this process when it is a Ray worker, else None."""
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return None
+    return ray.get_runtime_context().get_node_id()
+
+
 @dataclass
 class FakeBackend(HarnessBackend):
     """Harness probes with cheap runners; every field is picklable (workers receive it)."""
 
     log: str = ""
-    """Execution log: lines `start <slot>`, `finish <slot>`, `episode <run_id>/<variant>/<arm>`."""
+    """Execution log: lines `start <slot>`, `finish <slot>`, `pid <slot> <pid>`, `node <slot>
+    <Ray node id>` (in a Ray task), `episode <run_id>/<variant>/<arm>`."""
     step_s: float = 0.0
     """Sleep per unit of work (a demo, a training step, an episode)."""
     train_steps: int = 4
@@ -102,6 +112,9 @@ class FakeBackend(HarnessBackend):
     def run(self, job: Job) -> dict[str, Any]:
         self._note(f"start {job.slot}")
         self._note(f"pid {job.slot} {os.getpid()}")
+        node = _ray_node()
+        if node is not None:  # a Ray task: which node of the cluster runs it
+            self._note(f"node {job.slot} {node}")
         if job.slot in self.fail:
             raise RuntimeError(f"injected failure in {job.slot}")
         if job.slot in self.crash:
@@ -147,12 +160,14 @@ class FakeBackend(HarnessBackend):
         return {"checkpoint": str(out)}
 
     def _eval(self, p: dict[str, Any]) -> dict[str, Any]:
-        from bench.store import EpisodeRecord, Store  # late: pandas is slow to import
+        # late: pandas is slow to import
+        from bench.orchestrate.records import results_recorder
+        from bench.store import EpisodeRecord
 
-        store = Store(p["results_dir"])
-        run_id = store.ensure_run(p["name"], p["config"], str(p["policy"]), p["suite"], "fake")
-        store.set_status(run_id, "running")
-        done = store.recorded_keys(run_id)
+        # The harness's own path: the store here, the driver's writer in a Ray task.
+        recorder = results_recorder(p["results_dir"])
+        run_id, done = recorder.start_run(p["name"], p["config"], str(p["policy"]), p["suite"],
+                                          "fake")  # fmt: skip
         variants = [f"PickCube-v1/camera/L3/{i:03d}" for i in range(self.episodes)]
         todo = [(v, arm) for v in variants for arm in ("perturbed", "clean")]
         for variant, arm in tqdm(todo, desc="eval", unit="episodes"):
@@ -160,8 +175,7 @@ class FakeBackend(HarnessBackend):
                 continue
             time.sleep(self.step_s)
             record = EpisodeRecord(variant, arm, "PickCube-v1", "camera", 3, 7, True, 10, 0.1)
-            store.record_episode(run_id, record)
+            recorder.record(run_id, [record])
             self._note(f"episode {run_id}/{variant}/{arm}")
-        store.set_status(run_id, "done")
-        store.close()
+        recorder.finish(run_id, "done")
         return {"run_id": run_id}

@@ -4,7 +4,9 @@ Every policy sees exactly the episodes the suite fixes (variant seeds). For each
 the clean twin (same task and seed, no perturbation) can run as a matched control arm. Workers are
 persistent processes that load the policy and build the scenes once. Each finished episode is
 written to the store at once, so an interrupted evaluation resumes with the episodes not yet
-recorded; none is lost and none is duplicated.
+recorded; none is lost and none is duplicated. Records go through a `Recorder`
+(bench/evaluation/recorder.py): the store itself by default, or a writer in another process (the
+orchestrator's driver, when the evaluation runs on another node of a Ray cluster).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 from bench.core.devices import resolve_device
 from bench.core.errors import UserError
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, REPLAN, SCENE_CATEGORIES
+from bench.evaluation.recorder import Recorder, StoreRecorder
 from bench.policies.protocol import Policy
 from bench.policies.specs import (
     checkpoint_training_seed,
@@ -29,7 +32,7 @@ from bench.policies.specs import (
     prepare_policy,
 )
 from bench.sim.rollout import EpisodeOutcome, run_episode
-from bench.store import EpisodeRecord, Store, write_eval_info
+from bench.store import EpisodeRecord
 from bench.suite import Suite, Variant, load_suite
 
 Job = tuple[Variant, str]  # (the variant as stored, arm)
@@ -137,6 +140,7 @@ def evaluate(
     replan: int = REPLAN,
     device: str = "cpu",
     retry_errors: bool = False,
+    recorder: Recorder | None = None,
 ) -> str:
     """Evaluates `policy_spec` on a suite; returns run_id.
 
@@ -148,7 +152,8 @@ def evaluate(
     different policy or protocol is a different run. `device` (cpu, cuda or auto) is where a
     checkpoint policy runs in every worker; it is not part of the run's identity. A rerun
     evaluates only the episodes not yet recorded; with `retry_errors`, also those recorded with
-    an error (their records are replaced).
+    an error (their records are replaced). `recorder` receives the run and its episodes (default:
+    a StoreRecorder of `results_dir`).
     """
     from bench.sim.env import check_robots
 
@@ -157,7 +162,7 @@ def evaluate(
     jobs = plan_episodes(suite, categories, tasks, clean_arm)
     check_robots(suite, sorted({v.task for v, _ in jobs}))  # before a worker builds a scene
     built = prepare_policy(policy_spec, suite)
-    store = Store(results_dir)
+    recorder = recorder if recorder is not None else StoreRecorder(results_dir)
     seed = checkpoint_training_seed(policy_spec)
     run_config = {
         **({"seed": seed} if seed is not None else {}),  # the table pools runs by it
@@ -168,27 +173,25 @@ def evaluate(
         "tasks": sorted(tasks) if tasks else None,
         "clean_arm": clean_arm,
     }
-    run_id = store.ensure_run(name, run_config, policy_spec, suite.path, suite.raw_hash)
-    done = store.recorded_keys(run_id, include_errors=not retry_errors)
+    run_id, done = recorder.start_run(
+        name, run_config, policy_spec, str(suite.path), suite.raw_hash,
+        include_errors=not retry_errors,
+    )  # fmt: skip
     todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
-    store.set_status(run_id, "running")
     try:
         _execute(
-            store, run_id, suite, policy_spec, built, todo, workers, replan, progress, len(jobs),
-            device,
+            recorder, run_id, suite, policy_spec, built, todo, workers, replan, progress,
+            len(jobs), device,
         )  # fmt: skip
     except KeyboardInterrupt:
-        store.set_status(run_id, "interrupted")
+        recorder.finish(run_id, "interrupted")
         raise
-    store.set_status(run_id, "done")
-    out = Path(results_dir) / "eval" / f"{name}-{run_id}"
-    out.mkdir(parents=True, exist_ok=True)
-    write_eval_info(store, run_id, out / "eval_info.json")
+    recorder.finish(run_id, "done")
     return run_id
 
 
 def _execute(
-    store: Store,
+    recorder: Recorder,
     run_id: str,
     suite: Suite,
     policy_spec: str,
@@ -210,7 +213,7 @@ def _execute(
 
     def record(out: EpisodeOutcome) -> None:
         fields = {k: v for k, v in asdict(out).items() if k != "queries"}
-        store.record_episode(run_id, EpisodeRecord(**fields))
+        recorder.record(run_id, [EpisodeRecord(**fields)])
         tally["n"] += 1
         tally["ok"] += bool(out.success)
         tally["err"] += out.error is not None

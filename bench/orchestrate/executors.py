@@ -376,11 +376,61 @@ def _exit_text(code: int | None) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Ray executor: the same jobs as Ray tasks with CPU/GPU requests.
+# Ray executor: the same jobs as Ray tasks with CPU/GPU requests. Evaluations send their records
+# to this process, the only one that opens the results store (bench.orchestrate.records).
+
+SHARED_MARKER = ".ray-shared"  # <work>/.ray-shared: the token of the run that uses the work dir
+# Ray retries a task whose worker or node died (a system failure: a preempted or lost machine);
+# an exception of the job itself is not retried (retry_exceptions=False), it fails the job.
+SYSTEM_RETRIES = 3
 
 
-def _ray_task(job: Job, backend: Backend, events: Any, threads: int, log_path: str) -> dict:
-    return _work(job, backend, events.put_nowait, threads, Path(log_path))
+@dataclass(frozen=True)
+class TaskContext:
+    """What a Ray task gets besides its job: how to check that its node sees the work directory,
+    and, for an evaluation, the episodes already stored."""
+
+    work: str
+    """The work directory, which every node must see at the same path."""
+    token: str
+    """The content of `<work>/.ray-shared` that the driver wrote for this run."""
+    stored: dict[str, list[tuple[str, str, bool]]] | None = None
+    """Eval jobs: bench.orchestrate.records.stored_episodes of the job, read at submission."""
+
+
+def check_shared_work(context: TaskContext) -> None:
+    """Fails, naming the node, when this node does not see the driver's work directory."""
+    import socket
+
+    marker = Path(context.work) / SHARED_MARKER
+    try:
+        found = marker.read_text().strip()
+    except OSError:
+        found = None
+    if found != context.token:
+        why = "is missing" if found is None else "was written by another run"
+        raise UserError(
+            f"node {socket.gethostname()} does not see the work directory {context.work} that "
+            f"the driver uses: {marker} {why}. With --executor ray the work and results "
+            "directories must be on a filesystem that every node mounts at the same path "
+            "(docs/orchestration.md, 'A Ray cluster')"
+        )
+
+
+def _ray_task(
+    job: Job, backend: Backend, events: Any, threads: int, log_path: str, context: TaskContext
+) -> dict:
+    from bench.orchestrate.records import TaskRecorder, recording_to_driver
+
+    check_shared_work(context)  # before anything is written under the work directory
+
+    def send(event: Event) -> None:
+        events.put(event)  # returns once the queue actor holds it
+
+    if context.stored is None:
+        return _work(job, backend, send, threads, Path(log_path))
+    with recording_to_driver(TaskRecorder(job.key, context.stored, send)):
+        return _work(job, backend, send, threads, Path(log_path))
 
 
 TORCH_KINDS = frozenset({"teacher", "cache", "train"})
@@ -405,13 +455,17 @@ class RayExecutor:
     """Submits jobs as Ray tasks to a cluster (`address`) or to a local instance it starts.
 
     `gpus` is the largest GPU request of the jobs (`--gpus-per-train`); a cluster without GPUs
-    refuses it at once (a UserError) rather than leaving those jobs unschedulable.
+    refuses it at once (a UserError) rather than leaving those jobs unschedulable. `work` is the
+    work directory every task checks it can see. The event queue lives on this process's node, so
+    that losing another node never loses it; the evaluations' records that arrive on it are
+    written to the store here, before their jobs count as done.
     """
 
     def __init__(
         self,
         backend: Backend,
         threads: int,
+        work: Path,
         address: str | None = None,
         num_cpus: int = 2,
         gpus: float = 0.0,
@@ -419,10 +473,13 @@ class RayExecutor:
         try:
             import ray
             from ray.util.queue import Queue
+            from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
         except ImportError as err:
             raise UserError(
                 "--executor ray needs the optional ray extra: pip install 'arps-bench[ray]'"
             ) from err
+        from bench.orchestrate.records import DriverRecords
+
         self.ray, self.backend, self.threads = ray, backend, threads
         self._started = not ray.is_initialized()
         if self._started:
@@ -442,41 +499,79 @@ class RayExecutor:
                 f"{resources.get('CPU', 0):g} CPU); leave the option at 0 there"
             )
         self.capacity = self.total_cpus
-        self._events = Queue(actor_options={"num_cpus": 0})
-        self._remote = ray.remote(max_calls=1, max_retries=0)(_ray_task)
+        self._token = _write_shared_marker(Path(work))
+        self._work = str(Path(work).resolve())
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        self._events = Queue(actor_options={"num_cpus": 0, "scheduling_strategy": here})
+        self._remote = ray.remote(max_calls=1, max_retries=SYSTEM_RETRIES,
+                                  retry_exceptions=False)(_ray_task)  # fmt: skip
         self._refs: dict[Any, str] = {}
+        self._results_dir: dict[str, str] = {}  # eval job key -> its results directory
+        self._records = DriverRecords()
+        self._unrecorded: dict[str, str] = {}  # job key -> why one of its records failed
 
     def free_slots(self) -> int:
         return self.capacity - len(self._refs)
 
     def submit(self, job: Job, log_path: Path) -> None:
+        from bench.orchestrate.records import stored_episodes
+
+        stored = None
+        if job.kind == "eval":
+            self._results_dir[job.key] = job.params["results_dir"]
+            stored = stored_episodes(job.params["results_dir"], job.key)
+        context = TaskContext(self._work, self._token, stored)
         options = ray_options(job, self.total_cpus, self.total_gpus)
         ref = self._remote.options(**options).remote(
-            job, self.backend, self._events, task_threads(job, self.threads), str(log_path)
-        )
+            job, self.backend, self._events, task_threads(job, self.threads), str(log_path),
+            context,
+        )  # fmt: skip
         self._refs[ref] = job.key
 
     def poll(self, timeout: float) -> list[Event]:
-        events: list[Event] = []
+        ready: list[Any] = []
         if self._refs:
             ready, _ = self.ray.wait(list(self._refs), num_returns=1, timeout=timeout)
             if ready:  # collect everything else that is ready too
                 ready, _ = self.ray.wait(list(self._refs), num_returns=len(self._refs), timeout=0)
-            for ref in ready:
-                key = self._refs.pop(ref)
-                try:
-                    events.append(("done", key, self.ray.get(ref)))
-                except Exception as err:  # noqa: BLE001 - task errors, crashed workers
-                    cause = getattr(err, "cause", None)
-                    events.append(("failed", key, failure_text(cause or err)))
         else:
             time.sleep(timeout)
+        # Drained after the wait: a finished task's records were queued before it returned, so
+        # they are written before its job is reported done.
+        events = [e for e in self._drain() if not self._apply(e)]
+        for ref in ready:
+            key = self._refs.pop(ref)
+            try:
+                result = self.ray.get(ref)
+            except Exception as err:  # noqa: BLE001 - task errors, crashed workers, lost nodes
+                cause = getattr(err, "cause", None)
+                self._unrecorded.pop(key, None)
+                events.append(("failed", key, failure_text(cause or err)))
+                continue
+            if key in self._unrecorded:
+                events.append(("failed", key, self._unrecorded.pop(key)))
+            else:
+                events.append(("done", key, result))
+        return events
+
+    def _drain(self) -> list[Event]:
+        n = self._events.qsize()
+        return self._events.get_nowait_batch(n) if n else []
+
+    def _apply(self, event: Event) -> bool:
+        """Writes a `record` event to the store (True); other events are not records (False)."""
+        from bench.orchestrate.records import RECORD
+
+        kind, key, payload = event
+        if kind != RECORD:
+            return False
+        if key in self._unrecorded:
+            return True  # the job has already failed: its later records are not trusted
         try:
-            n = self._events.qsize()
-            progress = self._events.get_nowait_batch(n) if n else []
-        except Exception:  # noqa: BLE001 - progress is best effort
-            progress = []
-        return progress + events
+            self._records.apply(self._results_dir[key], payload)
+        except Exception as err:  # noqa: BLE001 - a store error fails that job, not the run
+            self._unrecorded[key] = f"its results could not be recorded: {failure_text(err)}"
+        return True
 
     def cancel(self) -> None:
         for ref in list(self._refs):
@@ -485,8 +580,21 @@ class RayExecutor:
 
     def close(self) -> None:
         self.cancel()
+        self._records.close()
         if self._started:
             self.ray.shutdown()
+
+
+def _write_shared_marker(work: Path) -> str:
+    """Writes `<work>/.ray-shared` with a fresh token that each task of this run looks for."""
+    import uuid
+
+    from bench.core.files import atomic_write_text
+
+    token = uuid.uuid4().hex
+    work.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(work / SHARED_MARKER, token + "\n", fsync=True)
+    return token
 
 
 if __name__ == "__main__":

@@ -196,7 +196,7 @@ def _run_train(p: dict[str, Any]) -> dict[str, Any]:
 
 def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
     from bench.evaluation.evaluate import evaluate
-    from bench.store import Store
+    from bench.orchestrate.records import results_recorder
 
     policy = p["policy"]
     if p.get("train_ledger"):  # a trained row: the checkpoint its train job recorded
@@ -204,13 +204,8 @@ def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
     run_id = evaluate(
         Path(p["suite"]), policy, Path(p["results_dir"]), p["name"], dict(p["config"]),
         categories=p["categories"], workers=int(p["workers"]), clean_arm=bool(p["clean_arm"]),
-        replan=int(p["replan"]), progress=True,
+        replan=int(p["replan"]), progress=True, recorder=results_recorder(p["results_dir"]),
     )  # fmt: skip
-    store = Store(p["results_dir"], create=False)
-    try:
-        status = store.run_info(run_id)["status"]
-    finally:
-        store.close()
-    if status != "done":
-        raise UserError(f"evaluation {p['name']} ended with run {run_id} in status {status!r}")
+    # evaluate() returns only after marking the run done; on a Ray node the driver writes that,
+    # and a write it could not make fails this job there.
     return {"run_id": run_id}

@@ -145,7 +145,7 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
         verdicts = assess(graph, backend)
         print_plan(settings, graph, verdicts, out, detailed=False)
         summary = RunSummary(graph, verdicts)
-        executor = _make_executor(args, backend, settings.threads)
+        executor = _make_executor(args, backend, settings)
         view = JobView(graph, out)
         try:
             Scheduler(graph, verdicts, executor, settings.layout, view, summary).run()
@@ -213,11 +213,12 @@ def _suite_path(args: RunArgs, grid: Grid) -> Path:
     return found
 
 
-def _make_executor(args: RunArgs, backend: Backend, threads: int) -> Any:
+def _make_executor(args: RunArgs, backend: Backend, settings: PlanSettings) -> Any:
     if args.executor == "ray":
-        return RayExecutor(backend, threads, address=args.ray_address, num_cpus=args.ray_cpus,
+        return RayExecutor(backend, settings.threads, settings.layout.work,
+                           address=args.ray_address, num_cpus=args.ray_cpus,
                            gpus=args.gpus_per_train)  # fmt: skip
-    return LocalExecutor(backend, args.jobs, threads)
+    return LocalExecutor(backend, args.jobs, settings.threads)
 
 
 @contextlib.contextmanager
