@@ -206,6 +206,53 @@ def test_a_worker_node_lost_mid_evaluation_is_survived(
     planned_episodes(tmp_path, rows=1, episodes=episodes)
 
 
+@pytest.mark.slow
+def test_kill_9_of_the_driver_loses_no_recorded_episode_and_the_rerun_runs_only_the_rest(
+    three_nodes: ThreeNodes, tmp_path: Path
+) -> None:
+    """What the store held when the driver died is exactly what the rerun does not evaluate."""
+    episodes = 10
+    backend = {"episodes": episodes, "step_s": 0.4}
+    driver = run_driver(three_nodes, tmp_path, backend, ("oracle",))
+    log = tmp_path / "exec.log"
+    try:
+        _node_once_episodes_recorded(log, "eval/oracle", 4, driver)
+    finally:
+        driver.kill()
+        driver.wait()
+    (pid,) = [int(name.split()[1]) for event, name in read_log(log) if event == "pid"]
+    _wait_gone(pid)  # Ray ends the tasks of a driver that died
+    store = Store(tmp_path / "results", create=False)
+    try:
+        assert store.integrity_check() == "ok"
+        (run_id,) = store.runs_df()["run_id"]
+        kept = store.recorded_keys(run_id)
+    finally:
+        store.close()
+    noted = [name for event, name in read_log(log) if event == "episode"]
+    assert 0 < len(kept) < 2 * episodes and len(noted) < 2 * episodes  # killed mid-evaluation
+
+    rerun = run_driver(three_nodes, tmp_path, backend, ("oracle",))
+    assert rerun.wait(timeout=240) == 0, driver_output(tmp_path)
+    again = [name for event, name in read_log(log) if event == "episode"][len(noted) :]
+    planned = {(f"PickCube-v1/camera/L3/{i:03d}", arm) for i in range(episodes)
+               for arm in ("perturbed", "clean")}  # fmt: skip
+    assert sorted(again) == sorted(f"{run_id}/{v}/{a}" for v, a in planned - kept)
+    assert not three_nodes.refused.exists(), three_nodes.refused.read_text()
+    planned_episodes(tmp_path, rows=1, episodes=episodes)
+
+
+def _wait_gone(pid: int, timeout: float = 60) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"task process {pid} still runs {timeout:.0f} s after its driver died")
+
+
 def _node_once_episodes_recorded(log: Path, slot: str, n: int, driver: subprocess.Popen) -> str:
     """The node that runs `slot`, once its task has recorded `n` episodes."""
     deadline = time.time() + 180
@@ -218,6 +265,43 @@ def _node_once_episodes_recorded(log: Path, slot: str, n: int, driver: subproces
             return nodes[0]
         time.sleep(0.1)
     raise AssertionError(f"{slot} recorded no {n} episodes within 180 s")
+
+
+@pytest.mark.slow
+def test_the_small_grid_example_runs_on_the_cluster_and_only_the_driver_writes_the_store(
+    three_nodes: ThreeNodes, tmp_path: Path
+) -> None:
+    """examples/small_grid/grid.yaml through the real harness (collection, two trainings, three
+    evaluations) and `perturbation-suite run --executor ray --ray-address`: several minutes."""
+    from bench.evaluation.evaluate import plan_episodes
+    from bench.orchestrate.grid import load_grid
+    from bench.suite import load_suite
+
+    grid = REPO / "examples" / "small_grid" / "grid.yaml"
+    command = [sys.executable, "-m", "bench.cli", "run", str(grid), "--executor", "ray",
+               "--ray-address", three_nodes.address, "--results", str(tmp_path / "results"),
+               "--work", str(tmp_path / "runs")]  # fmt: skip
+    start = time.time()
+    done = subprocess.run(command, cwd=REPO, env=three_nodes.env, capture_output=True, text=True)
+    print(f"small grid on three nodes: {time.time() - start:.0f} s")
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
+    assert not three_nodes.refused.exists(), three_nodes.refused.read_text()
+    spec = load_grid(grid)
+    per_run = len(plan_episodes(load_suite(REPO / "suites" / "quick.yaml"),
+                                spec.eval.categories, clean_arm=spec.eval.clean_arm))  # fmt: skip
+    store = Store(tmp_path / "results", create=False)
+    try:
+        assert store.integrity_check() == "ok"
+        runs = store.runs_df()
+        episodes = store.query_df("SELECT run_id, variant_id, arm FROM episodes")
+    finally:
+        store.close()
+    assert sorted(runs["name"]) == ["default", "oracle", "states_16"]
+    assert set(runs["status"]) == {"done"}
+    counts = Counter(map(tuple, episodes.itertuples(index=False)))
+    assert len(counts) == 3 * per_run and set(counts.values()) == {1}
+    for run_id, name in zip(runs["run_id"], runs["name"], strict=True):
+        assert (tmp_path / "results" / "eval" / f"{name}-{run_id}" / "eval_info.json").is_file()
 
 
 # ---------------------------------------------------------------------------------------------

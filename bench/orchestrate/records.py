@@ -122,12 +122,13 @@ class DriverRecords:
         op, run_id, payload = message
         recorder = self._recorder(results_dir)
         if op == "start_run":
-            found, _ = recorder.start_run(**payload)
-            if found != run_id:  # the task and the driver hash the run config differently
+            expected = run_id_of(payload["config"], payload["suite_hash"])
+            if expected != run_id:  # checked before writing: the task hashes differently
                 raise UserError(
-                    f"evaluation run id mismatch: the task computed {run_id}, the store {found} "
-                    "(different arps-bench versions on the nodes?)"
+                    f"evaluation run id mismatch: the task computed {run_id}, the store "
+                    f"{expected} (different arps-bench versions on the nodes?)"
                 )
+            recorder.start_run(**payload)
         elif op == "episodes":
             recorder.record(run_id, [EpisodeRecord(**row) for row in payload])
         elif op == "finish":
