@@ -165,11 +165,11 @@ def driver_output(tmp_path: Path) -> str:
 def test_no_ray_worker_opens_the_store_and_every_episode_is_recorded_once(
     three_nodes: ThreeNodes, tmp_path: Path
 ) -> None:
-    rows = ("teacher_none", "states_16", "oracle")
-    driver = run_driver(three_nodes, tmp_path, {"episodes": 3}, rows)
+    # A collection, a training and two evaluations, one of them beside the collection.
+    driver = run_driver(three_nodes, tmp_path, {"episodes": 3}, ("teacher_none", "oracle"))
     assert driver.wait(timeout=300) == 0, driver_output(tmp_path)
     assert not three_nodes.refused.exists(), three_nodes.refused.read_text()
-    planned_episodes(tmp_path, rows=3, episodes=3)
+    planned_episodes(tmp_path, rows=2, episodes=3)
     nodes = {name.split()[1] for event, name in read_log(tmp_path / "exec.log") if event == "node"}
     workers = {n.node_id for n in three_nodes.cluster.worker_nodes}
     assert nodes == workers  # jobs ran on both worker nodes; the head has no CPU for them

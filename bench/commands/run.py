@@ -27,7 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", "-j", type=int, default=2,
                    help="jobs at once on the local executor (default 2); each train job gets "
                    "cores/jobs threads")  # fmt: skip
-    p.add_argument("--ray-address", help="Ray cluster address (default: start a local instance)")
+    p.add_argument("--ray-address",
+                   help="Ray cluster address: auto, HOST:6379 or ray://HOST:10001 (default: start "
+                   "a local instance); every node must see --work at the same path")  # fmt: skip
     p.add_argument("--ray-cpus", type=int, default=2, help="CPUs of a local Ray instance")
     p.add_argument(
         "--dry-run", action="store_true",

@@ -411,9 +411,9 @@ def check_shared_work(context: TaskContext) -> None:
         why = "is missing" if found is None else "was written by another run"
         raise UserError(
             f"node {socket.gethostname()} does not see the work directory {context.work} that "
-            f"the driver uses: {marker} {why}. With --executor ray the work and results "
-            "directories must be on a filesystem that every node mounts at the same path "
-            "(docs/orchestration.md, 'A Ray cluster')"
+            f"the driver uses: {marker} {why}. With --executor ray the work directory must be "
+            "on a filesystem that every node mounts at the same path (docs/orchestration.md, "
+            "'A Ray cluster')"
         )
 
 
@@ -541,6 +541,7 @@ class RayExecutor:
         events = [e for e in self._drain() if not self._apply(e)]
         for ref in ready:
             key = self._refs.pop(ref)
+            self._results_dir.pop(key, None)  # its records were drained above
             try:
                 result = self.ray.get(ref)
             except Exception as err:  # noqa: BLE001 - task errors, crashed workers, lost nodes
