@@ -61,9 +61,11 @@ def _refuse_store(event, args):
 if _LOG:
     sys.addaudithook(_refuse_store)
 """
-# Node deaths are noticed within about two seconds rather than Ray's default of about 30.
-FAST_HEALTH_CHECKS = {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
-                      "health_check_failure_threshold": 3}  # fmt: skip
+# Node deaths are noticed within about two seconds rather than Ray's default of about 30; task
+# workers run at the tests' own priority (Ray's default niceness of 15 starves them on a shared
+# machine, a collection then takes minutes per demonstration).
+CLUSTER_CONFIG = {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
+                  "health_check_failure_threshold": 3, "worker_niceness": 0}  # fmt: skip
 
 
 @dataclass
@@ -91,7 +93,7 @@ def three_nodes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ThreeNodes
     with pytest.MonkeyPatch.context() as mp:  # the nodes' processes inherit this environment
         mp.setenv("PYTHONPATH", os.pathsep.join([str(hook_dir), driver_path]))
         mp.setenv("ARPS_REFUSED_STORE_LOG", str(refused))
-        head = {"num_cpus": 0, "_system_config": FAST_HEALTH_CHECKS}  # no CPU: no job runs there
+        head = {"num_cpus": 0, "_system_config": CLUSTER_CONFIG}  # no CPU: no job runs there
         cluster = Cluster(initialize_head=True, enable_token_auth=False, head_node_args=head)
         try:
             for _ in range(2):
