@@ -198,29 +198,34 @@ def _run_train(p: dict[str, Any]) -> dict[str, Any]:
 
 def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
     from bench.evaluation.evaluate import evaluate
-    from bench.store import Store
+    from bench.evaluation.recorder import StoreRecorder
+    from bench.orchestrate.records import results_recorder
 
     policy = p["policy"]
     if p.get("train_ledger"):  # a trained row: the checkpoint its train job recorded
         policy = str(_checkpoint_of(p["train_ledger"], p["train_key"], Path(policy)))
+    recorder = results_recorder(p["results_dir"])
     run_id = evaluate(
         Path(p["suite"]), policy, Path(p["results_dir"]), p["name"], dict(p["config"]),
         categories=p["categories"], workers=int(p["workers"]), clean_arm=bool(p["clean_arm"]),
-        replan=int(p["replan"]), progress=True,
+        replan=int(p["replan"]), progress=True, recorder=recorder,
     )  # fmt: skip
-    store = Store(p["results_dir"], create=False)
-    try:
-        status = store.run_info(run_id)["status"]
-    finally:
-        store.close()
-    if status != "done":
-        raise UserError(f"evaluation {p['name']} ended with run {run_id} in status {status!r}")
+    # evaluate() returns only after marking the run done; on a Ray node the driver writes that,
+    # and a write it could not make fails this job there.
+    if not isinstance(recorder, StoreRecorder):  # a Ray task opens no store: the driver logs it
+        return {"run_id": run_id, "log_on_driver": True}
+    log_evaluation_job(p, run_id)
+    return {"run_id": run_id}
+
+
+def log_evaluation_job(p: dict[str, Any], run_id: str) -> None:
+    """Logs an evaluation job's stored run to its trackers, if the job carries tracking options
+    (read from the store: on the driver's host with the Ray executor)."""
     options = _tracking(p)
     if options is not None:
         from bench.tracking.evaluation import log_evaluation
 
         log_evaluation(options, p["results_dir"], run_id)
-    return {"run_id": run_id}
 
 
 def _tracking(p: dict[str, Any]) -> TrackingOptions | None:

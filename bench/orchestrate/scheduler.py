@@ -148,7 +148,7 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
         verdicts = assess(graph, backend)
         print_plan(settings, graph, verdicts, out, detailed=False)
         summary = RunSummary(graph, verdicts)
-        executor = _make_executor(args, backend, settings.threads)
+        executor = _make_executor(args, backend, settings)
         view = JobView(graph, out)
         try:
             Scheduler(graph, verdicts, executor, settings.layout, view, summary).run()
@@ -216,11 +216,12 @@ def _suite_path(args: RunArgs, grid: Grid) -> Path:
     return found
 
 
-def _make_executor(args: RunArgs, backend: Backend, threads: int) -> Any:
+def _make_executor(args: RunArgs, backend: Backend, settings: PlanSettings) -> Any:
     if args.executor == "ray":
-        return RayExecutor(backend, threads, address=args.ray_address, num_cpus=args.ray_cpus,
+        return RayExecutor(backend, settings.threads, settings.layout.work,
+                           address=args.ray_address, num_cpus=args.ray_cpus,
                            gpus=args.gpus_per_train)  # fmt: skip
-    return LocalExecutor(backend, args.jobs, threads)
+    return LocalExecutor(backend, args.jobs, settings.threads)
 
 
 @contextlib.contextmanager
@@ -347,11 +348,16 @@ class Scheduler:
         started = self.started.pop(key, time.time())
         if kind == "done":
             job = self.graph.jobs[key]
+            log_here = isinstance(payload, dict) and payload.pop("log_on_driver", False)
             try:
                 Ledger(job.ledger_dir).record(job, payload, started, time.time())
             except OSError as err:
                 self._finish(key, "failed", f"could not write its ledger record: {err}")
                 return
+            if log_here:
+                from bench.orchestrate.runners import log_evaluation_job
+
+                log_evaluation_job(job.params, payload["run_id"])  # the store is on this host
             self._finish(key, "done", _duration(time.time() - started))
         else:
             log = self.layout.log_path(self.graph.jobs[key])
