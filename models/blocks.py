@@ -3,13 +3,37 @@ than `nn.TransformerEncoder` at these sizes)."""
 
 from __future__ import annotations
 
+import contextvars
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 KV = tuple[torch.Tensor, torch.Tensor]
+
+_FP32_ATTENTION = contextvars.ContextVar("fp32_attention", default=False)
+
+
+@contextmanager
+def fp32_attention() -> Iterator[None]:
+    """Inside a bf16 autocast region, attention runs in fp32: on CPUs whose bf16 attention
+    kernel is slower than the fp32 one (bench.training.precision measures it)."""
+    token = _FP32_ATTENTION.set(True)
+    try:
+        yield
+    finally:
+        _FP32_ATTENTION.reset(token)
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """`F.scaled_dot_product_attention`, in fp32 under `fp32_attention` while autocast is on."""
+    if _FP32_ATTENTION.get() and torch.is_autocast_enabled(q.device.type):
+        with torch.autocast(q.device.type, enabled=False):
+            return F.scaled_dot_product_attention(q.float(), k.float(), v.float())
+    return F.scaled_dot_product_attention(q, k, v)
 
 
 def split_heads(x: torch.Tensor, heads: int) -> torch.Tensor:
@@ -36,12 +60,10 @@ class SelfAttention(nn.Module):
         is exact and faster on CPU than a boolean mask."""
         q, k, v = (split_heads(part, self.heads) for part in self.qkv(x).chunk(3, dim=-1))
         if prefix is None or prefix >= x.shape[1]:
-            out = F.scaled_dot_product_attention(q, k, v)
+            out = attention(q, k, v)
         else:
-            head = F.scaled_dot_product_attention(
-                q[:, :, :prefix], k[:, :, :prefix], v[:, :, :prefix]
-            )
-            tail = F.scaled_dot_product_attention(q[:, :, prefix:], k, v)
+            head = attention(q[:, :, :prefix], k[:, :, :prefix], v[:, :, :prefix])
+            tail = attention(q[:, :, prefix:], k, v)
             out = torch.cat([head, tail], dim=2)
         return self.out(merge_heads(out))
 
@@ -63,7 +85,7 @@ class CrossAttention(nn.Module):
 
     def forward(self, x: torch.Tensor, kv: KV) -> torch.Tensor:
         q = split_heads(self.q(x), self.heads)
-        return self.out(merge_heads(F.scaled_dot_product_attention(q, *kv)))
+        return self.out(merge_heads(attention(q, *kv)))
 
 
 class MLP(nn.Sequential):

@@ -62,7 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "train-throughput",
         help="training samples/s of a profile on a dataset",
         description="Runs training steps (data loading included, no checkpoints) after a "
-        "warm-up and prints samples/s.",
+        "warm-up and prints samples/s, the step's FLOPs (attention included) and the achieved "
+        "rate as a fraction of the device's best GEMM rate in fp32 and bf16 (measured by a "
+        "short GEMM sweep).",
         epilog=_keys_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -111,7 +113,22 @@ def cmd_throughput(args: argparse.Namespace) -> int:
     print(
         f"train-throughput {cfg.profile}: {figures['samples_per_s']:.1f} samples/s "
         f"({figures['steps_per_s']:.2f} steps/s, batch {figures['batch_size']}, "
-        f"{figures['threads']} thread(s), {figures['device']}, {figures['parameters']:,} "
-        "parameters)"
+        f"{figures['threads']} thread(s), {figures['device']}, {figures['precision']}, "
+        f"{figures['parameters']:,} parameters)"
     )
+    print(limit_line(figures))
     return 0
+
+
+def limit_line(figures: dict) -> str:
+    """The step's FLOPs and achieved rate against the measured GEMM rate of each dtype."""
+    fractions = ", ".join(
+        f"{share:.1%} of {figures['gemm_gflops_per_s'][dtype]:.1f} GFLOP/s {dtype} GEMM"
+        for dtype, share in figures["fraction_of_gemm"].items()
+        if share is not None
+    )
+    return (
+        f"  step {figures['flops_per_step'] / 1e9:.2f} GFLOP (attention "
+        f"{figures['attention_flops_per_step'] / 1e9:.2f}), {figures['achieved_gflops_per_s']:.1f} "
+        f"GFLOP/s achieved: {fractions}"
+    )

@@ -24,6 +24,7 @@ TRAIN_FIELDS = (
     "augment_color",
     "ema",
     "ema_power",
+    "precision",
     "seed",
     "threads",
     "ckpt_every",

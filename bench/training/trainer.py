@@ -41,6 +41,7 @@ from bench.data.episodes import load_meta
 from bench.data.windows import WindowDataset
 from bench.teachers.cache import TeacherCache
 from bench.training.augment import color_jitter, random_shift
+from bench.training.precision import OP_CLASSES, PRECISIONS, PrecisionPlan, plan_precision
 from bench.training.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
 from models.registry import build_policy
@@ -80,6 +81,10 @@ class TrainConfig:
     """Evaluate an exponential moving average of the weights in place of the raw weights
     (diffusion_policy's EMAModel): the inference weights, snapshots and the sensitivity probe use
     the average, the optimiser keeps training the raw weights."""
+    precision: str = "fp32"
+    """Compute precision of the forward pass: fp32, or bf16 (mixed: fp32 master weights,
+    optimiser state and losses; on the CPU each op in the precision measured faster, see
+    bench/training/precision.py)."""
     ema_power: float = 0.75
     """Warm-up of the average's decay, 1 - (1 + step) ** -ema_power (diffusion_policy's default
     0.75: decay 0.99 by step 460, 0.9956 at step 1,400), capped at 0.9999."""
@@ -111,6 +116,8 @@ class TrainConfig:
     def hash(self) -> str:
         """Stable 16-hex-digit hash of everything that changes what the run computes."""
         data = {k: v for k, v in self.to_dict().items() if k not in NON_SEMANTIC}
+        if data["precision"] == "fp32":  # the default hashes as before the field existed
+            del data["precision"]
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -147,6 +154,10 @@ class TrainConfig:
             raise ModelConfigError(field, "expected >= 0")
         if self.seed < 0:
             raise ModelConfigError("seed", f"expected >= 0, got {self.seed}")
+        if self.precision not in PRECISIONS:
+            raise ModelConfigError(
+                "precision", f"expected one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            )
         if not 0 < self.ema_power <= 1:
             raise ModelConfigError("ema_power", f"expected in (0, 1], got {self.ema_power}")
         return self
@@ -335,7 +346,7 @@ def fit(
     out_dir = Path(out_dir)
     if _finished(out_dir, cfg):
         return out_dir
-    trainer = Trainer(cfg, dataset, teacher_dim)
+    trainer = Trainer(cfg, dataset, teacher_dim, plan=_recorded_plan(out_dir))
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_config(out_dir, cfg, trainer, normalization, data_info or {})
     start = trainer.resume(out_dir / "train_state.safetensors")
@@ -390,7 +401,14 @@ def fit(
 class Trainer:
     """A model, its optimiser and the step function (shared by `fit` and the throughput probe)."""
 
-    def __init__(self, cfg: TrainConfig, dataset: Any, teacher_dim: int = 0) -> None:
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        dataset: Any,
+        teacher_dim: int = 0,
+        plan: PrecisionPlan | None = None,
+    ) -> None:
+        """`plan`: the precision plan to keep (a resumed run's); measured afresh when None."""
         cfg.validate()
         if len(dataset) == 0:
             raise UserError("dataset: the train split holds no training windows")
@@ -403,8 +421,18 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # the initialisation is drawn on the CPU on every device
         self.model = build_policy(self.model_cfg).to(self.device)
         self.optimizer = make_optimizer(self.model, cfg)
+        fits = plan is not None and (plan.precision, plan.device_type) == (
+            cfg.precision,
+            torch.device(self.device).type,
+        )
+        self.precision = plan if plan is not None and fits else self._plan()
         self.average = WeightAverage(self.model, cfg.ema_power) if cfg.ema else None
         self._perms: dict[int, torch.Tensor] = {}
+
+    def _plan(self) -> PrecisionPlan:
+        return plan_precision(
+            self.cfg.precision, self.device, self.model_cfg.width, self.cfg.threads
+        )
 
     def lr_at(self, step: int) -> float:
         return lr_at(step, self.cfg)
@@ -433,7 +461,9 @@ class Trainer:
         )
         batch = to_device(batch, self.device)
         self.model.train()
-        terms = self.model.compute_loss(batch, _generator(self.cfg.seed, "noise", step))
+        with self.precision.forward():
+            terms = self.model.compute_loss(batch, _generator(self.cfg.seed, "noise", step))
+        terms = {k: v.float() for k, v in terms.items()}  # no-op in fp32; bf16 losses to fp32
         self.optimizer.zero_grad(set_to_none=True)
         terms["loss"].backward()
         if self.cfg.grad_clip > 0:
@@ -601,8 +631,9 @@ def collate(items: Sequence[dict]) -> dict[str, Any]:
 
 def measure_throughput(
     cfg: TrainConfig, data_dir: Path, steps: int = 20, warmup: int = 3
-) -> dict[str, float]:
-    """Training samples/s of `cfg` on `data_dir` (data loading included), after a warm-up."""
+) -> dict[str, Any]:
+    """Training samples/s of `cfg` on `data_dir` (data loading included), after a warm-up, and
+    the step's distance to the device's GEMM rate (`probe_throughput`)."""
 
     cache = None
     if cfg.model.uses_teacher:
@@ -611,7 +642,18 @@ def measure_throughput(
     return probe_throughput(Trainer(cfg, dataset, cache.dim if cache else 0), steps, warmup)
 
 
-def probe_throughput(trainer: Trainer, steps: int, warmup: int) -> dict[str, float]:
+def probe_throughput(trainer: Trainer, steps: int, warmup: int) -> dict[str, Any]:
+    """Samples/s of `trainer` after `warmup` steps, then one more step under the FLOP counter
+    and the device's GEMM sweep: how far the step is from the machine's dense rate."""
+    from bench.training import roofline
+
+    figures = _time_steps(trainer, steps, warmup)
+    flops = roofline.count_step_flops(lambda: trainer.step(warmup + steps))
+    rates = roofline.gemm_rates(trainer.device, trainer.cfg.threads)
+    return figures | roofline.limit_report(flops, figures["steps_per_s"], rates)
+
+
+def _time_steps(trainer: Trainer, steps: int, warmup: int) -> dict[str, Any]:
     for step in range(warmup):
         trainer.step(step)
     start = time.perf_counter()
@@ -624,6 +666,8 @@ def probe_throughput(trainer: Trainer, steps: int, warmup: int) -> dict[str, flo
         "batch_size": b,
         "threads": trainer.cfg.threads,
         "device": device_label(trainer.device),
+        "precision": trainer.cfg.precision,
+        "precision_plan": {op: getattr(trainer.precision, op) for op in OP_CLASSES},
         "steps": steps,
         "steps_per_s": steps / wall,
         "samples_per_s": steps * b / wall,
@@ -666,10 +710,20 @@ def _write_config(
         "normalization": normalization,
         "image_size": trainer.image_size,
         "device": device_label(trainer.device),
+        "precision_plan": trainer.precision.to_dict(),
         "data": data_info,
         "torch": torch.__version__,
     }
     atomic_write_json(out_dir / "config.json", record, indent=2)
+
+
+def _recorded_plan(out_dir: Path) -> PrecisionPlan | None:
+    """The precision plan of a checkpoint already started in `out_dir` (None: none recorded)."""
+    path = out_dir / "config.json"
+    if not path.is_file():
+        return None
+    recorded = json.loads(path.read_text()).get("precision_plan")
+    return PrecisionPlan.from_dict(recorded) if recorded else None
 
 
 class MetricsLog:
