@@ -85,9 +85,18 @@ class DCTTokenizer(nn.Module):
         # The tokenizer and the map to [-1, 1] are linear, so the mean of four frames' tokens is
         # the tokens of their mean: average the raw frames over each latent time's slots first,
         # then rescale 3 latent times rather than 9 frames (a tenth of a quick training step
-        # went to rescaling and gathering the nine frames).
-        x = _require_uint8(frames).float()
-        times = torch.stack([x[:, slots].mean(dim=1) for slots in HORIZON_SLOTS], dim=1)
+        # went to rescaling and gathering the nine frames). The sums are taken from the uint8
+        # frames straight into float32, with no float copy of all nine frames: a sum of at most
+        # four values of 0..255 is exact in float32 and so is the division by 1 or 4, so this is
+        # bit-identical to the mean of the converted frames.
+        frames = _require_uint8(frames)
+        times = torch.stack(
+            [
+                frames[:, slots].sum(dim=1, dtype=torch.float32) / (slots.stop - slots.start)
+                for slots in HORIZON_SLOTS
+            ],
+            dim=1,
+        )
         b = times.shape[0]
         times = pixels_to_unit(times.flatten(0, 1))
         return self.tokenize(times).view(b, len(HORIZON_SLOTS), TOKENS_PER_TIME, -1)

@@ -115,6 +115,17 @@ def test_tokenizer_lays_two_views_side_by_side_and_averages_future_frames() -> N
     torch.testing.assert_close(lat[:, 1], singles, atol=1e-5, rtol=1e-5)
 
 
+def test_window_encoding_sums_uint8_frames_bit_identically_to_the_float_mean() -> None:
+    from models.tokenizer import HORIZON_SLOTS, pixels_to_unit
+
+    tok = DCTTokenizer(dct_keep=4)
+    frames = torch.randint(0, 256, (3, 9, 2, 32, 32, 3), dtype=torch.uint8)
+    x = frames.float()  # the encoding before the uint8 sums: a float copy of all nine frames
+    times = torch.stack([x[:, slots].mean(dim=1) for slots in HORIZON_SLOTS], dim=1)
+    reference = tok.tokenize(pixels_to_unit(times.flatten(0, 1))).view(3, 3, 128, -1)
+    assert torch.equal(tok.encode_window(frames), reference)
+
+
 def test_first_frame_causal_mask_keeps_current_features_independent_of_the_future() -> None:
     torch.manual_seed(0)
     model = ArpsPolicy(tiny()).eval()
