@@ -194,6 +194,7 @@ def test_products_combine_axes(tmp_path: Path) -> None:
         ("axes: {}\ntrain: {quick: {steps: 0}}\n", "train.quick.steps", "an integer in [1"),
         ("axes: {}\ntrain: {quick: {width: 8}}\n", "train.quick.width", "no unknown key"),
         ("axes: {}\ntrain: {quick: {ema: 2}}\n", "train.quick.ema", "true or false"),
+        ("axes: {}\ntrain: {quick: {precision: fp16}}\n", "train.quick.precision", "fp32, bf16"),
     ],
 )
 def test_invalid_grids_name_file_and_field(
@@ -300,6 +301,11 @@ def test_a_row_sets_its_own_schedule(tmp_path: Path) -> None:
         load_grid(grid_file(tmp_path, body))
     with pytest.raises(ConfigError, match="steps"):
         load_grid(grid_file(tmp_path, "axes: {s: [{name: none, steps: 0}]}\n"))
+
+
+def test_a_grid_may_train_every_row_in_bf16(tmp_path: Path) -> None:
+    grid = load_grid(grid_file(tmp_path, "axes: {}\ntrain: {quick: {precision: bf16}}\n"))
+    assert grid.train_overrides("quick") == {"precision": "bf16"}
 
 
 def test_colour_jitter_rows_differ_from_their_plain_twins_in_that_switch_alone(

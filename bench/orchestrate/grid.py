@@ -161,12 +161,12 @@ class Grid:
     """Profile -> the row or axis names a run of that profile covers when `--only` is not given
     (a profile without an entry runs every row): the embedded default's time budget fits a few
     rows, the full grid is one `--only all` or another profile away."""
-    train: dict[str, dict[str, int | float | bool]] = field(default_factory=dict)
+    train: dict[str, dict[str, int | float | bool | str]] = field(default_factory=dict)
     """Profile -> training fields (`steps`, `batch_size`, ...) every trained row of the grid
     uses in place of the profile's: the grid's own budget (many rows share a time budget that
     one `train` command does not)."""
 
-    def train_overrides(self, profile: str) -> dict[str, int | float | bool]:
+    def train_overrides(self, profile: str) -> dict[str, int | float | bool | str]:
         """The grid's training fields for `profile` (empty: the profile's own)."""
         return dict(self.train.get(profile, {}))
 
@@ -413,13 +413,14 @@ GRID_TRAIN_FIELDS = {
     "lr": float,
     "ema": bool,
     "augment_color": float,
+    "precision": str,
 }
 
 
-def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float | bool]]:
+def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float | bool | str]]:
     """`train: {profile: {field: value}}`, fields from GRID_TRAIN_FIELDS."""
     per = c.mapping(raw, "train")
-    out: dict[str, dict[str, int | float | bool]] = {}
+    out: dict[str, dict[str, int | float | bool | str]] = {}
     for profile, fields_ in per.items():
         path = join("train", str(profile))
         entry = c.mapping(fields_, path, optional=tuple(GRID_TRAIN_FIELDS))
@@ -427,8 +428,12 @@ def _parse_train(c: Checker, raw: Any) -> dict[str, dict[str, int | float | bool
     return out
 
 
-def _train_field(c: Checker, name: str, value: Any, path: str) -> int | float | bool:
+def _train_field(c: Checker, name: str, value: Any, path: str) -> int | float | bool | str:
     kind = GRID_TRAIN_FIELDS[name]
+    if kind is str:  # precision, the only text field
+        from bench.training.precision import PRECISIONS
+
+        return c.string(value, path, PRECISIONS)
     if kind is bool:
         return c.boolean(value, path)
     if kind is int:
