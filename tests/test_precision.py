@@ -66,6 +66,15 @@ def test_the_cpu_plan_follows_the_measured_speed_of_each_op(monkeypatch) -> None
     assert plan_precision("fp32", "cpu", 64) == PrecisionPlan("fp32", "cpu")
 
 
+def test_measuring_the_cpu_leaves_the_global_rng_alone() -> None:
+    precision.cpu_speedup.cache_clear()
+    torch.manual_seed(1)
+    expected = torch.rand(3)
+    torch.manual_seed(1)
+    assert precision.cpu_speedup("matmul", 8) > 0
+    assert torch.equal(torch.rand(3), expected)
+
+
 def test_the_cuda_path_is_bf16_autocast_without_measuring(monkeypatch) -> None:
     monkeypatch.setattr(precision, "cpu_speedup", _refuse)
     entered: list[tuple[str, torch.dtype]] = []

@@ -115,9 +115,14 @@ def cpu_speedup(op: str, width: int, threads: int = 1) -> float:
         torch.set_num_threads(previous)
 
 
+def _inputs(*shape: int) -> torch.Tensor:
+    """Random inputs from a private generator: measuring leaves the global RNG alone."""
+    return torch.randn(shape, generator=torch.Generator().manual_seed(0))
+
+
 def _linear_step(width: int, dtype: torch.dtype) -> Callable[[], None]:
-    x = torch.randn(2048, width)
-    weight = torch.randn(4 * width, width, requires_grad=True)
+    x = _inputs(2048, width)
+    weight = _inputs(4 * width, width).requires_grad_()
 
     def step() -> None:
         F.linear(x.to(dtype), weight.to(dtype)).float().sum().backward()
@@ -126,7 +131,7 @@ def _linear_step(width: int, dtype: torch.dtype) -> Callable[[], None]:
 
 
 def _attention_step(width: int, dtype: torch.dtype) -> Callable[[], None]:
-    q = torch.randn(4, max(1, width // 16), 385, 16, requires_grad=True)
+    q = _inputs(4, max(1, width // 16), 385, 16).requires_grad_()
 
     def step() -> None:
         cast = q.to(dtype)

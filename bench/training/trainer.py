@@ -421,11 +421,9 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # the initialisation is drawn on the CPU on every device
         self.model = build_policy(self.model_cfg).to(self.device)
         self.optimizer = make_optimizer(self.model, cfg)
-        fits = plan is not None and (plan.precision, plan.device_type) == (
-            cfg.precision,
-            torch.device(self.device).type,
-        )
-        self.precision = plan if plan is not None and fits else self._plan()
+        where = (cfg.precision, torch.device(self.device).type)
+        kept = plan is not None and (plan.precision, plan.device_type) == where
+        self.precision = plan if plan is not None and kept else self._plan()
         self.average = WeightAverage(self.model, cfg.ema_power) if cfg.ema else None
         self._perms: dict[int, torch.Tensor] = {}
 
