@@ -7,12 +7,17 @@ the forward ops autocast lists run in bf16 (matrix products, convolutions), and 
 bf16 is faster:
 
 - on CUDA, `torch.autocast("cuda", dtype=torch.bfloat16)` as is (tensor cores);
-- on the CPU, a short measurement at start (`measure_cpu_ops`, cached per process) times a
+- on the CPU, a short measurement at start (`cpu_speedup`, cached per process) times a
   linear layer and an attention of the model's width forward and backward in both precisions,
   casts included. Matrix products go to bf16 only if that is faster, and attention stays fp32
   where its bf16 kernel is slower (`models.blocks.fp32_attention`). On a core without native
   bf16 (no avx512_bf16 / AMX) bf16 is emulated and far slower, so there the plan is fp32
   throughout and a bf16 run computes exactly what an fp32 run does.
+
+Autocast casts each weight once per step (its cast cache) but each activation at every matrix
+product, and the residual stream stays fp32. Keeping activations bf16 from layer to layer would
+save those casts; it is not done, because on the measured AMD EPYC host bf16 never wins, so
+the saving could not be measured (docs/journal/2026-12-24-mixed-precision.md).
 
 The plan a run started with is recorded in its config.json and reused on resume, so a resumed
 run never switches kernels halfway (`TrainConfig.hash` holds `precision`, not the plan).
