@@ -46,8 +46,10 @@ def test_eval_no_progress_draws_no_bar(tmp_path: Path, capsys, monkeypatch) -> N
     quiet = capsys.readouterr()
     assert "successes, 0 errors" in quiet.out and "ep/s" not in quiet.err, quiet.err
     assert "eval:" not in quiet.err
-    assert main(argv) == 0  # the same run again: nothing left to do, the bar is drawn full
-    assert "eval: 100%" in capsys.readouterr().err
+    assert main(argv) == 0  # the same run again: nothing left to do, nothing loaded, no bar
+    again = capsys.readouterr()
+    assert "4 episodes stored, 0 evaluated (resumed run" in again.out, again.out
+    assert "eval:" not in again.err, again.err
 
 
 def test_run_no_progress_gives_the_plain_job_view() -> None:
