@@ -21,6 +21,7 @@ from bench.report.verdicts import (
     NOT_RUN,
     OPPOSITE,
     OurDelta,
+    table_limits,
     verdict_frame,
     verdict_of,
 )
@@ -130,3 +131,19 @@ def test_a_row_on_the_defaults_checkpoints_says_so(tmp_path):
     assert "the default's own checkpoints" in line(frame, "layer_1", "Total")["limits"]
     assert "own checkpoints" not in line(frame, "states_16", "Total")["limits"]
     assert line(frame, "layer_1", "Total")["delta"] == 0
+
+
+def test_the_teacher_rows_and_the_image_size_limit_the_reading(tmp_path):
+    """teacher_none says what it contrasts with; the suite's camera sizes are named."""
+    suite = tmp_path / "suite.yaml"
+    suite.write_text("cameras:\n  third_person: {width: 64, height: 64}\n"
+                     "  wrist: {width: 64, height: 64}\n")  # fmt: skip
+    store = Store(tmp_path / "results")
+    rows = {name: (AXES[name], {s: cells(*k) for s, k in seeds.items()})
+            for name, seeds in ROWS.items()}  # fmt: skip
+    fill_seeds(store, rows, suite_path=suite)
+    table = build_table(store)
+    frame = verdict_frame(table)
+    assert "not the report's claim about pretrained V-JEPA2" in line(
+        frame, "teacher_none", "Total")["limits"]  # fmt: skip
+    assert "images of 64 × 64 px (the suite's cameras)" in table_limits(table)

@@ -23,6 +23,7 @@ this project; the verdict says whether our measurement on this suite moves the s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -163,6 +164,11 @@ def row_limits(table: AblationTable, key: str, name: str | None) -> list[str]:
             f"in place of the pretrained {TEACHER_ALIASES[teacher]}: it tests the mechanism, "
             "not the report's claim about that teacher"
         )
+    if name == "teacher_none":
+        limits.append(
+            "no teacher, against a default aligned to the offline `jepa-mini`: it tests whether "
+            "this small teacher's alignment helps, not the report's claim about pretrained V-JEPA2"
+        )
     if table.default_name is not None and _same_checkpoint_as_default(table, name):
         limits.append(
             "it evaluates the default's own checkpoints (at this profile its switches resolve "
@@ -178,6 +184,9 @@ def table_limits(table: AblationTable) -> list[str]:
     tasks = "one task" if len(table.tasks) == 1 else f"{len(table.tasks)} tasks"
     out = [f"{tasks} ({', '.join(table.tasks)}) against LIBERO's 40 tasks and LIBERO-Plus' 10,030 "
            "variants"]  # fmt: skip
+    sizes = _image_sizes(table)
+    if sizes:
+        out.append(f"images of {sizes} (the suite's cameras)")
     seeds = table.rows.loc[table.rows["name"] != "oracle", "n_runs"]
     if not seeds.empty and int(seeds.min()) < 2:
         out.append("a row with one training seed is compared as a checkpoint (ckpt), which says "
@@ -186,6 +195,22 @@ def table_limits(table: AblationTable) -> list[str]:
         out.append("the default's teacher is the offline `jepa-mini` where the report's is the "
                    "pretrained V-JEPA2")  # fmt: skip
     return out
+
+
+def _image_sizes(table: AblationTable) -> str | None:
+    """The cameras' sizes of the suite the runs were evaluated on ("64 × 64 px"), if its file
+    is at hand (a published folder's runs name it relative to the repository root)."""
+    import yaml
+
+    paths = table.runs["suite_path"].dropna().unique() if "suite_path" in table.runs else []
+    for path in paths:
+        try:
+            cameras = yaml.safe_load(Path(path).read_text())["cameras"]
+            sizes = sorted({f"{c['width']} × {c['height']} px" for c in cameras.values()})
+        except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+            continue
+        return ", ".join(sizes)
+    return None
 
 
 def verdict_frame(table: AblationTable) -> pd.DataFrame:
