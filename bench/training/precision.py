@@ -16,8 +16,9 @@ bf16 is faster:
 
 Autocast casts each weight once per step (its cast cache) but each activation at every matrix
 product, and the residual stream stays fp32. Keeping activations bf16 from layer to layer would
-save those casts; it is not done, because on the measured AMD EPYC host bf16 never wins, so
-the saving could not be measured (docs/journal/2026-12-24-mixed-precision.md).
+save those casts; it is not done: on a core with avx512_bf16 the measured `mini` step spends
+41 % of its time in fp32 attention and about 10 % in casts, so the casts alone cannot make it
+1.4x faster (docs/journal/2026-12-24-mixed-precision.md).
 
 The plan a run started with is recorded in its config.json and reused on resume, so a resumed
 run never switches kernels halfway (`TrainConfig.hash` holds `precision`, not the plan).
