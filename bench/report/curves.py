@@ -10,6 +10,7 @@ whose runs have no curve anywhere gets no figure (`write_curves` says why instea
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from collections.abc import Iterable
@@ -152,12 +153,20 @@ def draw(curves: list[Curve], path: Path) -> Path:
                 ax.plot(steps, values, color=colours[row], linewidth=0.8, alpha=0.8, label=label)
                 labelled = True
         ax.set_yscale("log")
-        plain = FuncFormatter(lambda value, _: f"{value:.3g}")
-        ax.yaxis.set_major_formatter(plain)
-        ax.yaxis.set_minor_formatter(plain)
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:.3g}"))
+        ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
         ax.set(title=title, xlabel="training step", ylabel=f"{key} loss (log)")
         ax.grid(True, which="major", alpha=0.3)
         ax.legend(fontsize=7, frameon=False)
     fig.suptitle("Training curves: one thin line per seed", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def _minor_label(value: float, _: object) -> str:
+    """A log axis' minor tick labelled only at 2 and 5 times a power of ten: every label of
+    0.02..0.09 would print on top of its neighbours."""
+    if value <= 0:
+        return ""
+    mantissa = value / 10 ** math.floor(math.log10(value))
+    return f"{value:.3g}" if round(mantissa) in (2, 5) else ""
