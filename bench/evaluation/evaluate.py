@@ -147,39 +147,9 @@ class EvalResult:
     identity: str
 
 
-def evaluate(
-    suite_path: str | Path,
-    policy_spec: str,
-    results_dir: str | Path,
-    name: str,
-    config: dict[str, Any] | None = None,
-    categories: list[str] | None = None,
-    tasks: list[str] | None = None,
-    workers: int = 1,
-    clean_arm: bool = True,
-    progress: bool = True,
-    replan: int = REPLAN,
-    device: str = "cpu",
-    retry_errors: bool = False,
-    recorder: Recorder | None = None,
-) -> str:
-    """Evaluates `policy_spec` on a suite; returns run_id.
-
-    The spec is `expert`, `random`, a checkpoint directory or `module.path:factory[?k=v&...]`
-    (bench/policies/specs.py); it is checked before anything is written or drawn, so a bad spec
-    fails with its message alone. `config` is stored with the run (the table groups rows by
-    `config["axis"]`); the policy's identity (for an import spec: the spec and the object's
-    `weights_hash`), the replan interval and the episode selection are added to it so that a
-    different policy or protocol is a different run. `device` (cpu, cuda or auto) is where a
-    checkpoint policy runs in every worker; it is not part of the run's identity. A rerun
-    evaluates only the episodes not yet recorded; with `retry_errors`, also those recorded with
-    an error (their records are replaced). `recorder` receives the run and its episodes (default:
-    a StoreRecorder of `results_dir`).
-    """
-    return evaluate_run(
-        suite_path, policy_spec, results_dir, name, config, categories, tasks, workers,
-        clean_arm, progress, replan, device, retry_errors, recorder=recorder,
-    ).run_id  # fmt: skip
+def evaluate(*args: Any, **kwargs: Any) -> str:
+    """`evaluate_run` (the same arguments), returning only the run id."""
+    return evaluate_run(*args, **kwargs).run_id
 
 
 def evaluate_run(
@@ -199,9 +169,22 @@ def evaluate_run(
     connect_timeout: float | None = None,
     recorder: Recorder | None = None,
 ) -> EvalResult:
-    """`evaluate`, returning what it did: how many episodes were stored already and how many
-    it evaluated. `connect_timeout` bounds how long the first connection to a policy server
-    waits for it to accept (None: the client's default, bench/policies/remote.py)."""
+    """Evaluates `policy_spec` on a suite; returns what it did: the run id, how many episodes
+    were stored already and how many it evaluated.
+
+    The spec is `expert`, `random`, a checkpoint directory or `module.path:factory[?k=v&...]`
+    (bench/policies/specs.py); it is checked before anything is written or drawn, so a bad spec
+    fails with its message alone. `config` is stored with the run (the table groups rows by
+    `config["axis"]`); the policy's identity (for an import spec: the spec and the object's
+    `weights_hash`), the replan interval and the episode selection are added to it so that a
+    different policy or protocol is a different run. `device` (cpu, cuda or auto) is where a
+    checkpoint policy runs in every worker; it is not part of the run's identity. A rerun
+    evaluates only the episodes not yet recorded; with `retry_errors`, also those recorded with
+    an error (their records are replaced). `recorder` receives the run and its episodes (default:
+    a StoreRecorder of `results_dir`). `connect_timeout` bounds how long the first connection
+    to a policy server waits for it to accept (None: the client's default,
+    bench/policies/remote.py).
+    """
     from bench.sim.env import check_robots
 
     device = resolve_device(device)
