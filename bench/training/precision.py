@@ -43,6 +43,10 @@ OP_CLASSES = ("matmul", "attention")
 # bf16 must beat fp32 by this factor to be chosen: a near tie is not worth a change of numbers
 # that a noisy timing could flip from one process to the next.
 MIN_SPEEDUP = 1.1
+# Alternated timing rounds of the measurement at start: the toy ops take milliseconds, so a best
+# of three swung the attention ratio between 0.4 and 1.2 from one process to the next on a
+# loaded 2-core host (docs/journal/2026-12-24-mixed-precision.md).
+ROUNDS = 7
 
 
 @dataclass(frozen=True)
@@ -150,16 +154,18 @@ _OPS = {"matmul": _linear_step, "attention": _attention_step}
 
 
 def _speedup(maker: Callable[[int, torch.dtype], Callable[[], None]], width: int) -> float:
-    times = {dtype: _best_time(maker(width, dtype)) for dtype in (torch.float32, torch.bfloat16)}
-    return times[torch.float32] / times[torch.bfloat16]
+    """The median over rounds of fp32 time / bf16 time, the two timed in turn within a round, so
+    that a burst of load on the machine lands on both sides of a ratio rather than on one."""
+    steps = {dtype: maker(width, dtype) for dtype in (torch.float32, torch.bfloat16)}
+    for step in steps.values():
+        step()  # warm-up: first-call allocations and kernel selection
+    ratios = sorted(
+        _time(steps[torch.float32]) / _time(steps[torch.bfloat16]) for _ in range(ROUNDS)
+    )
+    return ratios[len(ratios) // 2]
 
 
-def _best_time(step: Callable[[], None], repeats: int = 3) -> float:
-    """The fastest of a few calls after one warm-up: the least disturbed by other processes."""
+def _time(step: Callable[[], None]) -> float:
+    start = time.perf_counter()
     step()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        step()
-        best = min(best, time.perf_counter() - start)
-    return best
+    return time.perf_counter() - start
