@@ -140,14 +140,21 @@ needs_wandb = pytest.mark.skipif(
 )
 
 
-@needs_wandb
-def test_track_logs_the_same_to_wandb_offline(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+@pytest.fixture
+def wandb_offline(monkeypatch: pytest.MonkeyPatch):
+    """W&B in offline mode, quiet; yields the reader of an offline run (tests/wandb_offline.py)."""
     from wandb_offline import offline_run
 
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
+    return offline_run
+
+
+@needs_wandb
+def test_track_logs_the_same_to_wandb_offline(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, wandb_offline
+) -> None:
+    offline_run = wandb_offline
     monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb-dir"))
     cfg = tiny_cfg(steps=6, log_every=2)
     session = tmp_path / "tb" / "default" / "s0"
@@ -218,12 +225,9 @@ def test_grid_jobs_log_under_readable_names_and_tracking_changes_no_key(tmp_path
 
 @needs_wandb
 def test_an_evaluation_logs_its_success_rates_to_wandb_offline(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, wandb_offline
 ) -> None:
-    from wandb_offline import offline_run
-
-    monkeypatch.setenv("WANDB_MODE", "offline")
-    monkeypatch.setenv("WANDB_SILENT", "true")
+    offline_run = wandb_offline
     results = tmp_path / "results"
     run_id = stored_run(results)
     session = tmp_path / "tb" / "default" / "s0"
