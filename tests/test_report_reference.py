@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import yaml
 
 from bench.core.errors import ConfigError, UserError
+from bench.orchestrate.grid import load_grid
 from bench.report.reference import (
     REFERENCE_PATH,
     ROW_ORDER,
@@ -13,6 +16,8 @@ from bench.report.reference import (
     published_for,
     published_row_name,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_every_published_row_loads_with_the_reports_numbers():
@@ -52,6 +57,7 @@ def test_every_published_row_loads_with_the_reports_numbers():
         ("states_32", "default"),
         ("layer_15", "default"),
         ("layer_30", "layer_30"),
+        ("layer_last", "layer_30"),
         ("jepa_dense", "jepa_dense"),
         ("fast_wam", "fast_wam"),
         ("oracle", None),
@@ -63,6 +69,15 @@ def test_row_name_mapping(ours, published):
     assert published_row_name(ours) == published
     row = published_for(ours, load_reference())
     assert (row is None) == (published is None)
+
+
+def test_every_report_row_of_the_ablation_grid_maps_to_that_row():
+    """A grid row that names the report row it stands in for (`report_row`) sits beside that row
+    in `table --reference`: the name mapping and the grid file agree."""
+    grid = load_grid(ROOT / "suites" / "ablations" / "arps.yaml")
+    declared = {row.name: row.report_row for row in grid.rows() if row.report_row}
+    assert declared  # the grid declares some (offline teachers, layer `last`)
+    assert {name: published_row_name(name) for name in declared} == declared
 
 
 def test_bad_reference_file_names_file_and_field(tmp_path):

@@ -14,6 +14,7 @@ the mini teacher's name and maps to the row of the teacher it stands in for:
 | `teacher_dino-mini`, `teacher_dinov2`| `teacher_dinov2`               |
 | `teacher_geom-mini`, `teacher_vggt`  | `teacher_vggt`                 |
 | `states_32`, `layer_15`              | `default` (the default's M and layer) |
+| `layer_last`                         | `layer_30` (the last of the report's 30 layers) |
 | `fast_wam`                           | Fast-WAM (LIBERO-Plus Table 3, LIBERO Table 1) |
 | any report ablation name             | itself                         |
 
@@ -48,6 +49,7 @@ ROW_ALIASES = {
     "teacher_vjepa2": "default",
     "states_32": "default",
     "layer_15": "default",
+    "layer_last": "layer_30",
 }
 """Our row name -> published ablation row, where the names differ (after teacher aliasing)."""
 
