@@ -67,3 +67,22 @@ def test_the_published_tables_rebuild_byte_for_byte(tmp_path: Path, name: str) -
     for table in ("ablation_table.md", "ablation_table.csv", "ablation_table.tex"):
         assert filecmp.cmp(folder / table, tmp_path / table, shallow=False), table
     assert not (tmp_path / FIGURE).exists()  # their checkpoints are not here: no curves
+
+
+def test_the_published_grid_draws_one_panel_per_row_in_the_tables_order(tmp_path: Path) -> None:
+    """A grid's rows each get a panel (20 rows in one axes share ten colours), ordered as the
+    ablation table orders its rows, the default first."""
+    from matplotlib.image import imread
+
+    from bench.report.curves import _row_order, draw
+
+    folder = REPO / "results" / "arps-ablations-quick"
+    curves = find_curves(folder)
+    order = _row_order(curves)
+    assert order[0] == "default" and len(order) == len({c.row for c in curves}) >= 10
+    table_rows = [line.split(" | ")[1] for line in
+                  (folder / "ablation_table.md").read_text().splitlines()
+                  if line.startswith("| ") and " | " in line[2:]]  # fmt: skip
+    assert order == [row for row in table_rows if row in order][: len(order)]
+    height, width, _ = imread(draw(curves, tmp_path / FIGURE)).shape
+    assert height > 600 and width > 1200  # panels in rows of five, not two axes

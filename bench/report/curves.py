@@ -18,9 +18,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bench.report.table_model import DEFAULT_ROW
+
 CURVES_DIR = "curves"
 FIGURE = "ablation_curves.png"
 PANELS = (("action", "action loss"), ("video", "video loss"))
+PANEL_COLUMNS = 5
+LOSS_COLOURS = {"action": "tab:blue", "video": "tab:orange"}
+LOSS_STYLES = {"action": "-", "video": "--"}
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,8 @@ class Curve:
     """The metrics.jsonl it was read from."""
     rows: tuple[dict[str, float], ...]
     """Its lines: `step` and every loss term."""
+    axis: str = "other"
+    """The grid axis of its row (`default` for the default), for the table's row order."""
 
 
 def curve_name(row: str, seed: int, run_id: str) -> str:
@@ -42,8 +49,8 @@ def curve_name(row: str, seed: int, run_id: str) -> str:
 
 
 def trained_runs(results_dir: Path) -> list[dict[str, Any]]:
-    """Run id, row, seed and policy of each trained run of the store (those of the grid's
-    manifest when the folder has one), oldest first."""
+    """Run id, row, axis, seed and policy of each trained run of the store (those of the
+    grid's manifest when the folder has one), oldest first."""
     from bench.store import Store
 
     store = Store(results_dir, create=False)
@@ -59,7 +66,9 @@ def trained_runs(results_dir: Path) -> list[dict[str, Any]]:
         if seed is None or (chosen is not None and run.run_id not in chosen):
             continue
         row = str(config.get("row") or run.name)
-        out.append({"run_id": run.run_id, "row": row, "seed": int(seed), "policy": run.policy})
+        axis = "default" if row == DEFAULT_ROW else str(config.get("axis") or "other")
+        out.append({"run_id": run.run_id, "row": row, "axis": axis, "seed": int(seed),
+                    "policy": run.policy})  # fmt: skip
     return out
 
 
@@ -83,7 +92,9 @@ def find_curves(results_dir: str | os.PathLike[str]) -> list[Curve]:
         if source.is_file():
             lines = tuple(read_metrics(source))
             if lines:
-                curves.append(Curve(run["row"], run["seed"], run["run_id"], source, lines))
+                curves.append(
+                    Curve(run["row"], run["seed"], run["run_id"], source, lines, run["axis"])
+                )
     return curves
 
 
@@ -131,36 +142,78 @@ def write_curves(
 
 
 def draw(curves: list[Curve], path: Path) -> Path:
-    """Each row's action and video loss over the steps, one thin line per seed (log scale)."""
-    from matplotlib.ticker import FuncFormatter
-
+    """One panel per row in the table's order: its action and video loss over the steps, one
+    thin line per seed, on a log scale shared by every panel, and the default's seeds in grey
+    behind each other row's, so a row that converged differently stands out. One panel each
+    because a grid's 20 rows in one axes share ten colours and hide under their legend."""
     from bench.report.plots import plt, save_figure
 
-    rows = list(dict.fromkeys(c.row for c in curves))
-    colours = {row: plt.get_cmap("tab10")(i % 10) for i, row in enumerate(rows)}
-    panels = [(k, t) for k, t in PANELS if any(k in line for c in curves for line in c.rows)]
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.6), squeeze=False)
-    for ax, (key, title) in zip(axes[0], panels, strict=True):
-        for row in rows:
-            labelled = False
-            for curve in (c for c in curves if c.row == row):
-                points = [(line["step"], line[key]) for line in curve.rows if key in line]
-                if not points:
-                    continue
-                steps, values = zip(*points, strict=True)
-                seeds = sorted(c.seed for c in curves if c.row == row)
-                label = None if labelled else f"{row} (seeds {', '.join(map(str, seeds))})"
-                ax.plot(steps, values, color=colours[row], linewidth=0.8, alpha=0.8, label=label)
-                labelled = True
-        ax.set_yscale("log")
-        ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:.3g}"))
-        ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
-        ax.set(title=title, xlabel="training step", ylabel=f"{key} loss (log)")
+    rows = _row_order(curves)
+    keys = [k for k, _ in PANELS if any(k in line for c in curves for line in c.rows)]
+    ncols = min(PANEL_COLUMNS, len(rows))
+    nrows = math.ceil(len(rows) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(2.6 * ncols, 2.1 * nrows + 0.3),
+                             sharex=True, sharey=True, squeeze=False)  # fmt: skip
+    base = [c for c in curves if c.row == DEFAULT_ROW]
+    for ax, row in zip(axes.flat, rows, strict=False):
+        mine = [c for c in curves if c.row == row]
+        if row != DEFAULT_ROW:
+            _plot_losses(ax, base, keys, grey=True)
+        _plot_losses(ax, mine, keys, grey=False)
+        seeds = ", ".join(str(s) for s in sorted(c.seed for c in mine))
+        ax.set_title(f"{row} (seeds {seeds})", fontsize=8)
         ax.grid(True, which="major", alpha=0.3)
-        ax.legend(fontsize=7, frameon=False)
-    fig.suptitle("Training curves: one thin line per seed", fontsize=10)
-    fig.tight_layout()
+        ax.tick_params(which="both", labelsize=7)
+    for ax in list(axes.flat)[len(rows) :]:
+        ax.set_visible(False)
+    _label_axes(axes, nrows, ncols, len(rows))
+    handles = [
+        plt.Line2D([], [], color=LOSS_COLOURS[k], linestyle=LOSS_STYLES[k], label=f"{k} loss")
+        for k in keys
+    ]
+    if base:
+        handles.append(plt.Line2D([], [], color="0.7", label="default's seeds (grey)"))
+    fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, ncol=len(handles))
+    fig.suptitle("Training curves: one thin line per seed", fontsize=10, x=0.01, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))
     return save_figure(fig, path)
+
+
+def _row_order(curves: list[Curve]) -> list[str]:
+    """The rows in the ablation table's order (bench.report.selection.row_sort_key)."""
+    from bench.report.selection import row_sort_key
+
+    axes = {c.row: c.axis for c in curves}
+    return sorted(axes, key=lambda row: row_sort_key(axes[row], row))
+
+
+def _plot_losses(ax: Any, curves: list[Curve], keys: list[str], grey: bool) -> None:
+    from matplotlib.ticker import FuncFormatter
+
+    for curve in curves:
+        for key in keys:
+            points = [(line["step"], line[key]) for line in curve.rows if key in line]
+            if not points:
+                continue
+            steps, values = zip(*points, strict=True)
+            colour = "0.78" if grey else LOSS_COLOURS[key]
+            ax.plot(steps, values, color=colour, linestyle=LOSS_STYLES[key],
+                    linewidth=0.6 if grey else 0.8, alpha=1.0 if grey else 0.85,
+                    zorder=1 if grey else 2)  # fmt: skip
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:.3g}"))
+    ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
+
+
+def _label_axes(axes: Any, nrows: int, ncols: int, used: int) -> None:
+    """Step labels under the lowest panel of each column, loss labels left of each row."""
+    for i, ax in enumerate(axes.flat[:used]):
+        row, col = divmod(i, ncols)
+        if col == 0:
+            ax.set_ylabel("loss (log)", fontsize=8)
+        if row == nrows - 1 or i + ncols >= used:
+            ax.set_xlabel("training step", fontsize=8)
+            ax.xaxis.set_tick_params(labelbottom=True)
 
 
 def _minor_label(value: float, _: object) -> str:
