@@ -75,6 +75,7 @@ def fake_server(reply: Reply, metadata: dict[str, Any], queries: int = 10**6) ->
     every connection, as a crashed server. Yields its port."""
     answered = [0]
     holder: dict[str, Any] = {}
+    closing = threading.Event()  # set on leaving: a silent handler holds its connection till then
 
     def handle(ws: ServerConnection) -> None:
         ws.send(pack(metadata))
@@ -85,7 +86,7 @@ def fake_server(reply: Reply, metadata: dict[str, Any], queries: int = 10**6) ->
             answer = reply(unpack(data))
             answered[0] += 1
             if answer is None:  # never answers
-                time.sleep(1)
+                closing.wait()
                 return
             if isinstance(answer, str):
                 ws.send(answer)
@@ -99,6 +100,7 @@ def fake_server(reply: Reply, metadata: dict[str, Any], queries: int = 10**6) ->
     try:
         yield server.socket.getsockname()[1]
     finally:
+        closing.set()
         server.shutdown()
 
 
@@ -365,13 +367,17 @@ def test_a_rerun_against_a_server_without_a_policy_id_says_it_reused_episodes(
 # -- misbehaving servers: policy errors --------------------------------------------------------
 
 
+# The timeout covers the opening handshake too: a fraction of a second failed it on a CI host
+# with both cores busy ("timed out while waiting for handshake response"); 3 s keeps the
+# silent server's case short and the handshake clear of load.
+REPLY_TIMEOUT_S = 3.0
 MISBEHAVING: list[tuple[str, Reply, str]] = [
     ("nan", lambda obs: {"actions": np.full((8, 4), np.nan)}, "not all finite"),
     ("wrong_width", lambda obs: {"actions": np.zeros((8, 7))}, "expected actions [chunk, 4]"),
     ("one_dim", lambda obs: {"actions": np.zeros(4)}, "got shape (4,)"),
     ("no_actions", lambda obs: {"action": np.zeros((8, 4))}, "expected a reply with 'actions'"),
     ("error", lambda obs: "Traceback ...\nValueError: bad prompt\n", "ValueError: bad prompt"),
-    ("silent", lambda obs: None, "no reply within 0.3 s"),
+    ("silent", lambda obs: None, f"no reply within {REPLY_TIMEOUT_S:g} s"),
 ]
 
 
@@ -379,7 +385,7 @@ MISBEHAVING: list[tuple[str, Reply, str]] = [
                          ids=[m[0] for m in MISBEHAVING])  # fmt: skip
 def test_a_misbehaving_server_is_a_policy_error(reply: Reply, problem: str, quick_suite) -> None:
     with fake_server(reply, {"name": "openpi-style"}) as port:
-        policy = prepare_policy(f"ws://127.0.0.1:{port}?timeout=0.3", quick_suite)
+        policy = prepare_policy(f"ws://127.0.0.1:{port}?timeout={REPLY_TIMEOUT_S:g}", quick_suite)
         policy.reset("PushCube-v1", "push", 0)
         with pytest.raises(_PolicyError) as raised:  # what run_episode records as "policy: ..."
             _query(policy, observation())
