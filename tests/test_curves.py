@@ -60,13 +60,14 @@ def test_a_folder_without_curves_gets_no_figure_and_a_note(
     assert not (out / FIGURE).exists()
 
 
-@pytest.mark.parametrize("name", ["embedded-default"])
+@pytest.mark.parametrize("name", ["embedded-default", "bf16-quick"])
 def test_the_published_tables_rebuild_byte_for_byte(tmp_path: Path, name: str) -> None:
     folder = REPO / "results" / name
     assert main(["table", "--results", str(folder), "--out", str(tmp_path)]) == 0
     for table in ("ablation_table.md", "ablation_table.csv", "ablation_table.tex"):
         assert filecmp.cmp(folder / table, tmp_path / table, shallow=False), table
-    assert not (tmp_path / FIGURE).exists()  # their checkpoints are not here: no curves
+    # the curves come from the folder's curves/ where it has them; else there is no figure
+    assert (tmp_path / FIGURE).exists() == (folder / "curves").is_dir()
 
 
 def test_the_published_grid_draws_one_panel_per_row_in_the_tables_order(tmp_path: Path) -> None:
