@@ -152,7 +152,11 @@ def draw(curves: list[Curve], path: Path) -> Path:
     keys = [k for k, _ in PANELS if any(k in line for c in curves for line in c.rows)]
     ncols = min(PANEL_COLUMNS, len(rows))
     nrows = math.ceil(len(rows) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(2.6 * ncols, 2.1 * nrows + 0.3),
+    # Under four panels a row is too narrow for the title and the legend side by side: the
+    # legend goes on a line of its own below the title.
+    narrow = ncols < 4
+    header = 0.55 if narrow else 0.3  # inches above the panels
+    fig, axes = plt.subplots(nrows, ncols, figsize=(2.6 * ncols, 2.1 * nrows + header),
                              sharex=True, sharey=True, squeeze=False)  # fmt: skip
     base = [c for c in curves if c.row == DEFAULT_ROW]
     for ax, row in zip(axes.flat, rows, strict=False):
@@ -173,9 +177,12 @@ def draw(curves: list[Curve], path: Path) -> Path:
     ]
     if base:
         handles.append(plt.Line2D([], [], color="0.7", label="default's seeds (grey)"))
-    fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, ncol=len(handles))
+    height = fig.get_figheight()
+    below_title = (0.0, 1 - 0.25 / height) if narrow else (1.0, 1.0)
+    fig.legend(handles=handles, loc="upper left" if narrow else "upper right", fontsize=8,
+               frameon=False, ncol=len(handles), bbox_to_anchor=below_title)  # fmt: skip
     fig.suptitle("Training curves: one thin line per seed", fontsize=10, x=0.01, ha="left")
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))
+    fig.tight_layout(rect=(0, 0, 1, 1 - header / height))
     return save_figure(fig, path)
 
 
