@@ -51,6 +51,7 @@ def curve_name(row: str, seed: int, run_id: str) -> str:
 def trained_runs(results_dir: Path) -> list[dict[str, Any]]:
     """Run id, row, axis, seed and policy of each trained run of the store (those of the
     grid's manifest when the folder has one), oldest first."""
+    from bench.report.selection import row_axis
     from bench.store import Store
 
     store = Store(results_dir, create=False)
@@ -66,7 +67,7 @@ def trained_runs(results_dir: Path) -> list[dict[str, Any]]:
         if seed is None or (chosen is not None and run.run_id not in chosen):
             continue
         row = str(config.get("row") or run.name)
-        axis = "default" if row == DEFAULT_ROW else str(config.get("axis") or "other")
+        axis = row_axis(row, config)
         out.append({"run_id": run.run_id, "row": row, "axis": axis, "seed": int(seed),
                     "policy": run.policy})  # fmt: skip
     return out
@@ -164,6 +165,7 @@ def draw(curves: list[Curve], path: Path) -> Path:
         if row != DEFAULT_ROW:
             _plot_losses(ax, base, keys, grey=True)
         _plot_losses(ax, mine, keys, grey=False)
+        _log_scale(ax)
         seeds = ", ".join(str(s) for s in sorted(c.seed for c in mine))
         ax.set_title(f"{row} (seeds {seeds})", fontsize=8)
         ax.grid(True, which="major", alpha=0.3)
@@ -195,8 +197,6 @@ def _row_order(curves: list[Curve]) -> list[str]:
 
 
 def _plot_losses(ax: Any, curves: list[Curve], keys: list[str], grey: bool) -> None:
-    from matplotlib.ticker import FuncFormatter
-
     for curve in curves:
         for key in keys:
             points = [(line["step"], line[key]) for line in curve.rows if key in line]
@@ -207,6 +207,11 @@ def _plot_losses(ax: Any, curves: list[Curve], keys: list[str], grey: bool) -> N
             ax.plot(steps, values, color=colour, linestyle=LOSS_STYLES[key],
                     linewidth=0.6 if grey else 0.8, alpha=1.0 if grey else 0.85,
                     zorder=1 if grey else 2)  # fmt: skip
+
+
+def _log_scale(ax: Any) -> None:
+    from matplotlib.ticker import FuncFormatter
+
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:.3g}"))
     ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))

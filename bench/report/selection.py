@@ -91,9 +91,15 @@ def seed_sort_key(seed: Any) -> tuple:
 
 
 def _axis_of(name: str, config_json: str) -> str:
+    return row_axis(name, json.loads(config_json) if config_json else {})
+
+
+def row_axis(name: str, config: dict) -> str:
+    """The grid axis of row `name` from its run's config (`default` for the default row,
+    `other` where the config names none): the first part of `row_sort_key`."""
     if name == DEFAULT_ROW:
         return "default"
-    axis = json.loads(config_json).get("axis") if config_json else None
+    axis = config.get("axis")
     return str(axis) if axis else "other"
 
 
