@@ -130,6 +130,11 @@ SELECTIONS = {
 }
 
 
+def delta_of(table, name: str, group: str, column: str) -> pd.Series:
+    d = table.deltas
+    return d[(d["name"] == name) & (d["group"] == group) & (d["column"] == column)].iloc[0]
+
+
 def other_notes(table) -> list[str]:
     """The table's notes less the power and ≈ blind statements under its sections, the note on
     a missing blind control (which every store without a `blind` run gets) and the note on the
@@ -233,7 +238,16 @@ def test_files_written(store, tmp_path):
     written = write_table(table, tmp_path / "out", reference=False)
     md = written.markdown.read_text()
     assert "| default | default | 80.0 [49.0, 94.3] n=10 |" in md  # in-domain A
-    assert "-30.0* [" in md and "p=0.0312" in md  # Δ in-domain avg of teacher_none
+    # Δ in-domain avg of teacher_none: exact McNemar p = 2 / 2^6, and beside it Holm's over the
+    # table's headline family (In-domain avg and Total of every row vs default), by hand.
+    head = table.deltas[table.deltas["family"] == "headline"].dropna(subset=["p_value"])
+    ordered = sorted(head["p_value"])
+    holm = np.maximum.accumulate([p * (len(ordered) - i) for i, p in enumerate(ordered)])
+    mine = delta_of(table, "teacher_none", "in_domain", "average")
+    expected = min(1.0, holm[ordered.index(mine["p_value"])])
+    assert mine["p_adjusted"] == pytest.approx(expected)
+    star = "*" if expected < 0.05 else ""
+    assert f"-30.0{star} [" in md and f"p=0.0312 p_adj={expected:.3g}" in md
     assert "44.4 [18.9, 73.3] n=9 err=1" in md  # default light: the error is shown
     assert "## Matched clean control arm" in md and "camera (clean)" in md
     assert "published" not in md.lower()

@@ -6,6 +6,8 @@ never from the code under test."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -17,9 +19,12 @@ from bench.report.reference import ROW_ORDER, load_reference
 from bench.report.table import build_table
 from bench.report.verdicts import (
     AGREES,
+    NO_FIGURE,
+    NOT_AT_SIZE,
     NOT_RESOLVED,
     NOT_RUN,
     OPPOSITE,
+    WEAKER,
     OurDelta,
     table_limits,
     verdict_frame,
@@ -63,36 +68,50 @@ def welch(name: str, index: int) -> tuple[float, float]:
     return 100 * (np.mean(mine) - np.mean(base)), float(ttest_ind(mine, base, equal_var=False)[1])
 
 
-def line(frame: pd.DataFrame, key: str, measure: str) -> pd.Series:
+def line_of(frame: pd.DataFrame, key: str, measure: str) -> pd.Series:
     return frame[(frame["report_row"] == key) & (frame["measure"] == measure)].iloc[0]
 
 
 def test_verdict_rules():
-    ours = OurDelta(-0.3, -0.4, -0.2, 0.01, "welch", "s=3v3")
-    assert verdict_of(-63.3, ours) == AGREES
+    """Each kind from its definition: the sign, the (adjusted) p and where the report's Δ lies
+    against our interval (ours in fractions, the report's in points)."""
+    ours = OurDelta(-0.3, -0.4, -0.2, 0.01, "welch", "s=3v3")  # -30 [-40, -20], significant
+    assert verdict_of(-35.0, ours) == AGREES  # inside the interval
+    assert verdict_of(-15.0, ours) == AGREES  # nearer 0 than all of it: larger here
+    assert verdict_of(-63.3, ours) == WEAKER  # beyond it: the effect is here, smaller
     assert verdict_of(+5.0, ours) == OPPOSITE
-    assert verdict_of(-63.3, OurDelta(-0.3, -0.9, 0.3, 0.2, "welch", "s=3v3")) == NOT_RESOLVED
+    assert verdict_of(0.0, ours) == OPPOSITE
+    unresolved = OurDelta(-0.3, -0.9, 0.3, 0.2, "welch", "s=3v3")  # [-90, +30]: holds 0
+    assert verdict_of(-63.3, unresolved) == NOT_RESOLVED
+    small = OurDelta(0.01, -0.05, 0.07, 0.7, "welch", "s=3v3")  # [-5, +7]: excludes -63.3
+    assert verdict_of(-63.3, small) == NOT_AT_SIZE
+    assert verdict_of(+3.0, small) == NOT_RESOLVED
+    corrected = replace(ours, p_adjusted=0.09)  # raw p 0.01, not significant after correction
+    assert verdict_of(-35.0, corrected) == NOT_RESOLVED
+    assert verdict_of(-63.3, corrected) == NOT_AT_SIZE
+    assert verdict_of(-63.3, replace(ours, p_value=float("nan"))) == NOT_RESOLVED  # seeds tie
     assert verdict_of(-63.3, None) == NOT_RUN
+    assert verdict_of(None, ours) == NO_FIGURE
 
 
 def test_every_report_row_gets_the_reports_delta_ours_and_a_verdict(table):
     frame = verdict_frame(table)
     published = load_reference()
     assert set(frame["report_row"]) == set(ROW_ORDER) - {"default"}
-    none_total = line(frame, "teacher_none", "Total")
+    none_total = line_of(frame, "teacher_none", "Total")
     expected_report = round(published["teacher_none"].total - published["default"].total, 1)
     assert none_total["report_delta"] == expected_report == -63.3
     d, p = welch("teacher_none", 1)
     assert none_total["delta"] == pytest.approx(d) and none_total["p_value"] == pytest.approx(p)
     assert none_total["verdict"] == AGREES and none_total["seeds"] == "s=3v3"
     d, p = welch("teacher_none", 0)
-    in_dom = line(frame, "teacher_none", "in-domain")
+    in_dom = line_of(frame, "teacher_none", "in-domain")
     assert in_dom["delta"] == pytest.approx(d) and in_dom["verdict"] == AGREES
-    assert line(frame, "states_16", "Total")["verdict"] == NOT_RESOLVED
-    assert line(frame, "states_16", "Total")["detectable"] > 0
-    assert line(frame, "layer_30", "Total")["verdict"] == OPPOSITE  # report: -10.6, ours above
-    assert line(frame, "present_only", "Total")["verdict"] == NOT_RUN
-    camera = line(frame, "teacher_none", "camera")
+    assert line_of(frame, "states_16", "Total")["verdict"] == NOT_RESOLVED
+    assert line_of(frame, "states_16", "Total")["detectable"] > 0
+    assert line_of(frame, "layer_30", "Total")["verdict"] == OPPOSITE  # report: -10.6, ours above
+    assert line_of(frame, "present_only", "Total")["verdict"] == NOT_RUN
+    camera = line_of(frame, "teacher_none", "camera")
     assert camera["report_delta"] == round(
         published["teacher_none"].categories["camera"] - published["default"].categories["camera"],
         1,
@@ -128,9 +147,9 @@ def test_a_row_on_the_defaults_checkpoints_says_so(tmp_path):
             store.record_episodes(run, records(cells(15 + seed, 10)))
             store.set_status(run, "done")
     frame = verdict_frame(build_table(store))
-    assert "the default's own checkpoints" in line(frame, "layer_1", "Total")["limits"]
-    assert "own checkpoints" not in line(frame, "states_16", "Total")["limits"]
-    assert line(frame, "layer_1", "Total")["delta"] == 0
+    assert "the default's own checkpoints" in line_of(frame, "layer_1", "Total")["limits"]
+    assert "own checkpoints" not in line_of(frame, "states_16", "Total")["limits"]
+    assert line_of(frame, "layer_1", "Total")["delta"] == 0
 
 
 def test_the_teacher_rows_and_the_image_size_limit_the_reading(tmp_path):
@@ -144,6 +163,32 @@ def test_the_teacher_rows_and_the_image_size_limit_the_reading(tmp_path):
     fill_seeds(store, rows, suite_path=suite)
     table = build_table(store)
     frame = verdict_frame(table)
-    assert "not the report's claim about pretrained V-JEPA2" in line(
+    assert "not the report's claim about pretrained V-JEPA2" in line_of(
         frame, "teacher_none", "Total")["limits"]  # fmt: skip
     assert "images of 64 × 64 px (the suite's cameras)" in table_limits(table)
+
+
+def test_the_page_is_one_family_adjusted_by_benjamini_hochberg(tmp_path, table):
+    """Every cell with both figures is in the page's family; its p_adj is BH's (by hand: the
+    i-th smallest of m times m / i, monotone from the top), the verdict follows p_adj, and the
+    legend names the family's size."""
+    frame = verdict_frame(table)
+    family = frame[frame["in_family"]]
+    both = frame["report_delta"].notna() & frame["delta"].notna() & frame["p_value"].notna()
+    assert (frame["in_family"] == both).all() and len(family) == 9  # 3 rows x 3 measures
+    raw = family["p_value"].to_numpy(dtype=float)
+    order = np.argsort(raw)
+    m = len(raw)
+    scaled = raw[order] * m / np.arange(1, m + 1)
+    expected = np.empty(m)
+    expected[order] = np.minimum(np.minimum.accumulate(scaled[::-1])[::-1], 1)
+    assert family["p_adjusted"].to_numpy(dtype=float) == pytest.approx(expected)
+    for _, cell in family.iterrows():
+        mine = OurDelta(cell["delta"] / 100, cell["ci_low"] / 100, cell["ci_high"] / 100,
+                        cell["p_value"], cell["test"], cell["seeds"], cell["p_adjusted"])
+        assert cell["verdict"] == verdict_of(cell["report_delta"], mine)
+    report = make_table(tmp_path / "results", tmp_path / "out", reference=True)
+    md = report.written.verdicts[0].read_text()
+    assert f"Benjamini–Hochberg over the {m} cells of this page" in md
+    teacher = line_of(frame, "teacher_none", "Total")
+    assert f"p_adj={teacher['p_adjusted']:.2g}" in md

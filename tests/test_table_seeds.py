@@ -14,7 +14,6 @@ from scipy.stats import t as t_dist
 from synthetic_store import fill_seeds, in_domain, rate_string
 
 import bench.report.plots as plots
-from bench.core import stats
 from bench.core.errors import UserError
 from bench.report.output import write_table
 from bench.report.table import build_table
@@ -119,7 +118,8 @@ def test_delta_is_welch_over_seeds_and_the_stars_follow_it(seeded, tmp_path):
     md = written.markdown.read_text()
     main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]
     row = next(line for line in main.splitlines() if line.startswith("| teacher | teacher_none"))
-    assert f"{100 * (a.mean() - b.mean()):+.1f} [" in row and f"p={ref.pvalue:.3g} s=3v3" in row
+    assert f"{100 * (a.mean() - b.mean()):+.1f} [" in row and f"p={ref.pvalue:.3g} p_adj=" in row
+    assert " s=3v3 " in row
     assert "*" not in row.split("|")[5]  # Δ In-domain avg: no star from the episode pairs
     pairs = md.split("## Episode-level paired comparisons within training seeds")[1]
     assert f"p={p_pairs:.3g} n=60 (0v0, 1v1, 2v2)" in pairs
@@ -134,17 +134,32 @@ def test_delta_is_welch_over_seeds_and_the_stars_follow_it(seeded, tmp_path):
     assert per_seed["rate"].mean() == pytest.approx(line["rate"])
 
 
-def test_a_row_with_one_run_is_compared_as_a_checkpoint(seeded, tmp_path):
+def test_a_row_with_one_run_is_compared_with_the_seeds_of_the_other(seeded, tmp_path):
+    """The oracle (one run) against the default's three seeds: its Δ is its cell minus the
+    default's cell, tested as one more draw of the default's seed distribution (t with 2 df at
+    the seeds' SD times sqrt(1 + 1/3)); the episode pairs with the default's seed 0 stay beside
+    it."""
     table = build_table(seeded)
-    d = delta(table.deltas, "oracle")  # untrained: matched with the default's first seed
+    d = delta(table.deltas, "oracle")
+    r = rates(DEFAULT)
+    expected = 1.0 - r.mean()
+    se = r.std(ddof=1) * np.sqrt(1 + 1 / 3)
+    assert d["test"] == "seeds" and (d["n_seeds"], d["n_seeds_reference"]) == (1, 3)
+    assert d["delta"] == pytest.approx(expected)
+    cells = cell(table, "oracle")["rate"] - cell(table, "default")["rate"]
+    assert d["delta"] == pytest.approx(cells)  # the difference of the two cells printed
+    assert d["p_value"] == pytest.approx(2 * t_dist.sf(expected / se, 2))
+    half = t_dist.ppf(0.975, 2) * se
+    assert (d["delta_ci_low"], d["delta_ci_high"]) == pytest.approx(
+        (expected - half, min(expected + half, 1.0)))  # fmt: skip
     only_run, both = N - DEFAULT[0], DEFAULT[0]
-    assert d["test"] == "mcnemar" and d["pair_seeds"] == "-v0"
+    assert d["pair_seeds"] == "-v0"
     assert (d["n_pairs"], d["both"], d["only_run"], d["only_default"]) == (N, both, only_run, 0)
-    assert d["p_value"] == pytest.approx(binomtest(only_run, only_run).pvalue)
+    assert d["pair_p_value"] == pytest.approx(binomtest(only_run, only_run).pvalue)
     assert "seed variance is not estimated for oracle" in table.notes[0]
     main = write_table(table, tmp_path / "out").markdown.read_text().split("## Matched")[0]
     row = next(line for line in main.splitlines() if line.startswith("| reference | oracle"))
-    assert " ckpt |" in row
+    assert f"{100 * expected:+.1f}" in row and " s=1v3 |" in row and " ckpt" not in row
 
 
 def test_one_seed_per_row_says_seed_variance_is_not_estimated(tmp_path):
@@ -181,16 +196,32 @@ def test_reruns_of_a_row_and_seed_are_superseded_with_a_note(tmp_path):
     assert f"> note: {note}" in md
 
 
-def test_power_rests_on_the_pooled_between_seed_sd(seeded):
+def test_power_is_welchs_at_each_rows_own_sds(seeded):
+    """The detectable difference of each row is Welch's at its own and the default's SD
+    (bench.report.inference, held against a simulation in test_report_inference), and the note
+    states their median and range."""
+    from bench.report.inference import welch_detectable_difference
+
     table = build_table(seeded)
     note = next(n for n in table.section_notes["perturbed"] if "In-domain avg:" in n)
-    seeded_rates = [rates(DEFAULT), rates(TEACHER), rates(BLIND)]
-    pooled = np.sqrt(sum(((r - r.mean()) ** 2).sum() for r in seeded_rates) / (3 * 2))
-    d = float(stats.detectable_two_sample_difference(pooled, 3))
-    assert "configuration-level difference" in note and "two-sample t-test" in note
-    assert f"±{100 * d:.1f} pp at n = 3 seeds per row" in note
-    assert f"between-seed SD {100 * pooled:.1f} pp" in note and "6 degrees of freedom" in note
+    base = rates(DEFAULT)
+    expected = {name: welch_detectable_difference(rates(k).std(ddof=1), 3, base.std(ddof=1), 3)
+                for name, k in (("teacher_none", TEACHER), ("blind", BLIND))}  # fmt: skip
+    for name, d in expected.items():
+        assert delta(table.deltas, name)["detectable"] == pytest.approx(d)
+    assert "Welch's test detects with 80 % power" in note
+    assert f"±{100 * float(np.median(list(expected.values()))):.1f} pp median over 2 row(s)" in note
+    low, high = sorted(expected, key=expected.get)
+    assert f"±{100 * expected[low]:.1f} pp for {low} to ±{100 * expected[high]:.1f} pp for {high}" \
+        in note  # fmt: skip
     assert f"{N} valid episodes per seed" in note
+    oracle = delta(table.deltas, "oracle")  # one run against three seeds: noncentral t, 2 df
+    from scipy.optimize import brentq
+    from scipy.stats import nct
+
+    crit = t_dist.ppf(0.975, 2)
+    nc = brentq(lambda x: nct.sf(crit, 2, x) + np.nan_to_num(nct.cdf(-crit, 2, x)) - 0.8, 0.1, 30)
+    assert oracle["detectable"] == pytest.approx(nc * base.std(ddof=1) * np.sqrt(1 + 1 / 3))
 
 
 def test_chunked_scans_pair_the_same_seeds(seeded, monkeypatch):
@@ -281,7 +312,56 @@ def test_against_compares_every_row_with_the_row_asked_for(tmp_path):
     assert any("--against conv_bc" in n for n in table.notes)
     md = write_table(table, tmp_path / "out").markdown.read_text()
     assert "Δ: difference vs the `conv_bc` row (`--against`)" in md
-    assert "detectable" in md and "vs 'conv_bc' detectable" in md
+    assert "detectable" in md and "vs 'conv_bc' that Welch's test detects" in md
     with pytest.raises(UserError, match="--against 'conv_bc_colour': no such row"):
         build_table(store, against="conv_bc_colour")
+    store.close()
+
+
+def test_a_policy_of_eval_beside_the_published_default_is_compared_with_its_pooled_seeds(
+    tmp_path,
+):
+    """Issue: "your row's Δ is not the difference of the cells beside it". One checkpoint's run
+    (axis adhoc, as `eval --policy` stores it; its episodes are conv BC seed 0's) added to a copy
+    of results/embedded-default: its Δ Total is its cell minus the default's six-seed cell, and
+    the cell says it compares one run with six seeds."""
+    import shutil
+    from pathlib import Path
+
+    from bench.store import EpisodeRecord
+
+    folder = Path(__file__).resolve().parents[1] / "results" / "embedded-default"
+    results = tmp_path / "copy"
+    results.mkdir()
+    shutil.copy(folder / "store.sqlite", results / "store.sqlite")
+    store = Store(results)
+    runs = store.runs_df()
+    source = runs[(runs["name"] == "conv_bc") & runs["config_json"].str.contains('"seed":0,')]
+    episodes = store.episodes_df([source["run_id"].iloc[0]])
+    suite = source["suite_path"].iloc[0], source["suite_hash"].iloc[0]
+    run = store.ensure_run("my_policy", {"axis": "adhoc", "seed": 0}, "my_policy.ckpt", *suite,
+                           "mine")  # fmt: skip
+    store.record_episodes(run, [
+        EpisodeRecord(e.variant_id, e.arm, e.task, e.category, e.level, e.seed,
+                      None if pd.isna(e.success) else bool(e.success), e.steps, e.wall_s, e.error)
+        for e in episodes.itertuples()
+    ])  # fmt: skip
+    store.set_status(run, "done")
+    table = build_table(store)
+    d = delta(table.deltas, "my_policy", "perturbed", "total")
+    mine, default = cell(table, "my_policy", "perturbed", "total"), cell(table, "default",
+                                                                          "perturbed", "total")
+    assert default["n_seeds"] == 6 and mine["n_seeds"] == 1
+    assert d["test"] == "seeds" and d["delta"] == pytest.approx(mine["rate"] - default["rate"])
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    lines = md.split("## Success under perturbation")[1].splitlines()
+    header = next(line for line in lines if line.startswith("| Axis |")).split(" | ")
+    def shown(name: str) -> list[str]:
+        return next(line for line in lines if f"| {name} |" in line).split(" | ")
+
+    total, delta_total = (shown("my_policy")[header.index(c)] for c in ("Total", "Δ Total"))
+    assert total.startswith(f"{100 * mine['rate']:.1f} [")
+    assert shown("default")[header.index("Total")].startswith(f"{100 * default['rate']:.1f} [")
+    expected = f"{100 * mine['rate'] - 100 * default['rate']:+.1f}"
+    assert delta_total.startswith(expected) and delta_total.endswith(" s=1v6")  # the cells' Δ
     store.close()

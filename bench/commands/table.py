@@ -53,8 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--replicate",
         default="",
-        help="comma-separated training seeds disjoint from --seeds: also write their table to "
-        "OUT/replication/ and compare every Δ of the two tables in "
+        help="comma-separated training seeds disjoint from --seeds: write the table of both "
+        "sets pooled to OUT (the headline), each set's table to OUT/seeds_A/ and OUT/seeds_B/ "
+        "(e.g. OUT/seeds_0_1_2/), and compare every Δ of the two in "
         "OUT/ablation_replication.{md,csv} (exit 1 when they disagree)",
     )
     parser.set_defaults(func=run)
@@ -76,17 +77,20 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--replicate: give the first seed set with --seeds, e.g. --seeds 0,1,2")
     if args.against != "default":
         raise UserError("--against: the replication check compares Δs vs the default only")
-    first, second, rep, written = make_replication(
+    report = make_replication(
         args.results, seeds, parse_seeds(args.replicate, "--replicate"), args.out, args.reference,
         args.suite_hash,
     )  # fmt: skip
-    for label, report in ((args.seeds, first), (args.replicate, second)):
+    print(f"## seeds {args.seeds},{args.replicate} pooled (the headline)")
+    print("\n".join(report.pooled.summary_lines()))
+    print_curves(args.results, args.out)
+    for label, part in ((args.seeds, report.first), (args.replicate, report.second)):
         print(f"## seeds {label}")
-        print("\n".join(report.summary_lines()))
-    for line in replication_lines(rep):
+        print("\n".join(part.summary_lines()))
+    for line in replication_lines(report.replication):
         print(line)
-    print("wrote " + ", ".join(map(str, written)))
-    return 0 if rep.holds else 1
+    print("wrote " + ", ".join(map(str, report.written)))
+    return 0 if report.replication.holds else 1
 
 
 def print_curves(results: str, out: str | None) -> None:

@@ -245,9 +245,12 @@ def detectable_two_sample_difference(
     a common SD `sd` detects with `power`: the exact power of the t-test (noncentral t with
     2k - 2 degrees of freedom, noncentrality d / (sd sqrt(2 / k))) solved for d.
 
-    It is what a seed-level table can resolve: with 3 seeds per row the noncentrality needed is
-    about 4.4, so d is about 3.6 between-seed SDs (for 64 replicates per side it is the textbook
-    0.5 SD). NaN where k < 2 or sd is not positive. Vectorised over sd and k.
+    With 3 replicates per side the noncentrality needed is about 3.76, so d is about 3.07 SDs
+    (for 64 per side it is the textbook 0.5 SD). This is Student's test at one common SD; the
+    table's stars come from Welch's test, whose estimated degrees of freedom cost power at few
+    seeds (3.51 SDs at 3 v 3): the table states `bench.report.inference.
+    welch_detectable_difference` at each row's own SDs. NaN where k < 2 or sd is not positive.
+    Vectorised over sd and k.
     """
     sd_arr, k_arr = np.broadcast_arrays(np.asarray(sd, dtype=float), np.asarray(k, dtype=float))
     out = np.full(sd_arr.shape, np.nan)

@@ -15,6 +15,7 @@ import pandas as pd
 
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
+from bench.report.findings import findings_lines, refresh_readme
 from bench.report.markdown import markdown_table
 from bench.report.plots import plot_categories, plot_forest, plot_levels
 from bench.report.reference import (
@@ -58,6 +59,7 @@ _LATEX_ESCAPES = {
     "±": r"$\pm$",
     "ψ": r"$\psi$",
     "α": r"$\alpha$",
+    "‡": r"\ddag{}",
 }
 
 
@@ -108,12 +110,18 @@ LEGEND = (
     "row. With s=kvk (both rows with ≥ 2 seeds) it is the difference of the per-seed means with"
     " Welch's unequal-variance t-test [Welch 95 % interval, Welch–Satterthwaite df], because a "
     "seed is the independent replicate (Colas et al. 2018; episode-level tests understate the "
-    "variance when seeds disagree); otherwise (ckpt, or every row with one seed) it compares "
+    "variance when seeds disagree); ‡ after it: the two rows' training seeds differ. With s=1vk"
+    " (one run against k seeds) it is the run's rate minus the seeds' mean, the run taken as one"
+    " more seed (t with k - 1 df at the seeds' SD times sqrt(1 + 1/k)): the difference of the "
+    "two cells. Between two single runs (ckpt, or every row with one seed) it compares "
     "checkpoints: the paired difference over matched episodes (same variant, arm and episode "
-    "seed, within one training seed) [Newcombe 95 % interval] with the exact McNemar p. * marks"
-    " p < 0.05 of the test shown. vs blind: the same comparison against the `blind` control (no"
-    " images); (≈ blind) marks a row whose in-domain success is not significantly above it. "
-    "Clean: the clean twin of every perturbed episode (matched control arm)."
+    "seed, within one training seed) [Newcombe 95 % interval] with the exact McNemar p. p is "
+    "the test's, p_adj the same corrected for multiplicity (Holm over the headline cells, "
+    "In-domain avg and Total, of every row against one reference; Benjamini–Hochberg over every"
+    " other cell, in the CSV), and * marks p_adj < 0.05. vs blind: the same comparison against "
+    "the `blind` control (no images); (≈ blind) marks a row whose in-domain success is not "
+    "significantly above it. Clean: the clean twin of every perturbed episode (matched control "
+    "arm)."
 )
 
 PAIRS_LEGEND = (
@@ -129,9 +137,11 @@ PAIRS_LEGEND = (
 
 SHORT_LEGEND = (
     "Cells: success % [95 % interval] n=valid episodes; s=k: the mean of k training seeds; "
-    "err=: episodes that ended in an error (not counted as failures). Δ: difference vs the "
-    "`default` row, * p < 0.05; vs blind: the same against the image-free `blind` row. Full "
-    'legend: docs/orchestration.md, "The table\'s statistics".'
+    "err=: errors (not failures). Δ: difference vs the `default` row (s=kvk: Welch over "
+    "seeds, ‡ other seeds; s=1vk: one run against k seeds; ckpt: paired checkpoints), p raw, "
+    "p_adj corrected for multiplicity (family under the table), * p_adj < 0.05; vs blind: the "
+    'same against the image-free `blind` row. Legend: docs/orchestration.md, "The table\'s '
+    'statistics".'
 )
 """The legend the Markdown opens with (the LaTeX caption keeps LEGEND)."""
 
@@ -317,6 +327,22 @@ def make_table(
     return TableReport(table, written, reference)
 
 
+def seed_folder(seeds: tuple[int, ...]) -> str:
+    """`seeds_0_1_2`: the folder of one seed set's table under a replication's OUT."""
+    return "seeds_" + "_".join(map(str, seeds))
+
+
+@dataclass
+class ReplicationReport:
+    """What `table --seeds A --replicate B` wrote: the pooled headline, each set, the check."""
+
+    pooled: TableReport
+    first: TableReport
+    second: TableReport
+    replication: Replication
+    written: list[Path]
+
+
 def make_replication(
     results_dir: str | os.PathLike[str],
     seeds: tuple[int, ...],
@@ -324,15 +350,35 @@ def make_replication(
     out_dir: str | os.PathLike[str] | None = None,
     reference: bool = False,
     suite_hash: str | None = None,
-) -> tuple[TableReport, TableReport, Replication, list[Path]]:
-    """The table of `seeds` (written to out_dir), the table of `replicate` (written to
-    out_dir/replication/) and their cell-by-cell comparison (out_dir/ablation_replication.*)."""
+) -> ReplicationReport:
+    """The table of both seed sets pooled, the headline (written to out_dir), the table of each
+    set (out_dir/seeds_A/, out_dir/seeds_B/, e.g. seeds_0_1_2/) and their cell-by-cell
+    comparison, the replication check (out_dir/ablation_replication.*)."""
     if set(seeds) & set(replicate):
         shared = ", ".join(map(str, sorted(set(seeds) & set(replicate))))
         raise UserError(f"--replicate: expected seeds disjoint from --seeds (both have {shared})")
     out = Path(out_dir if out_dir is not None else results_dir)
-    first = make_table(results_dir, out, reference, suite_hash, seeds)
-    second = make_table(results_dir, out / "replication", reference, first.table.suite_hash,
-                        replicate)  # fmt: skip
+    pooled = make_table(results_dir, out, reference, suite_hash, (*seeds, *replicate))
+    suite = pooled.table.suite_hash
+    first = make_table(results_dir, out / seed_folder(seeds), reference, suite, seeds)
+    second = make_table(results_dir, out / seed_folder(replicate), reference, suite, replicate)
     rep = compare_tables(first.table, second.table, seeds, replicate)
-    return first, second, rep, write_replication(rep, out)
+    written = write_replication(rep, out)
+    if refresh_findings(pooled, rep, out, seeds, replicate):
+        written.append(out / "README.md")
+    return ReplicationReport(pooled, first, second, rep, written)
+
+
+def refresh_findings(
+    pooled: TableReport, rep: Replication, out: Path, seeds: tuple[int, ...],
+    replicate: tuple[int, ...],
+) -> bool:  # fmt: skip
+    """Rewrites the generated findings section of OUT/README.md (`bench.report.findings`) when
+    it has the markers; False when it has none."""
+    listed = (",".join(map(str, seeds)), ",".join(map(str, replicate)))
+    command = (f"perturbation-suite table --results <this folder> --seeds {listed[0]} "
+               f"--replicate {listed[1]}") + (" --reference" if pooled.reference else "")
+    with_verdicts = pooled.reference and pooled.table.default_name == DEFAULT_ROW
+    verdicts = verdict_frame(pooled.table) if with_verdicts else None
+    lines = findings_lines(pooled.table, rep, verdicts, command)
+    return refresh_readme(out / "README.md", lines)

@@ -486,12 +486,12 @@ def _forest_panel(
     ax: plt.Axes, deltas: pd.DataFrame, rows: list[Row], styles: dict, seeds: dict
 ) -> None:
     """One column: each row's Δ vs the default with the interval of its test (filled when
-    p < 0.05), and its seeds' points beside it."""
+    the adjusted p < 0.05, as the table's `*`), and its seeds' points beside it."""
     for row, d in _run_rows(deltas, rows):
         if pd.isna(d["delta"]):
             continue
         style = styles[row.key]
-        face = style.colour if d["significant"] else "white"
+        face = style.colour if d.get("significant_adjusted", d["significant"]) else "white"
         whiskers = (d["delta"], d["delta_ci_low"], d["delta_ci_high"])
         _interval_point(ax, row.y, whiskers, style, markersize=6, markerfacecolor=face,
                         elinewidth=1.4, capsize=2.5)  # fmt: skip
@@ -504,14 +504,14 @@ def _forest_panel(
 def _forest_handles(table: AblationTable) -> list[Line2D]:
     """What the forest plot's whiskers, fills and hollow points are."""
     if table.has_seeds:
-        interval = "Welch 95 % interval over seeds (Newcombe, ckpt)"
+        interval = "Welch 95 % interval over seeds (one run: t vs seeds; Newcombe, ckpt)"
     else:
         interval = "Newcombe 95 % interval (paired, checkpoints)"
     handles = [
         Line2D([], [], color="0.3", marker="o", linestyle="-", label=interval),
-        Line2D([], [], color="0.3", marker="o", linestyle="", label="p < 0.05"),
+        Line2D([], [], color="0.3", marker="o", linestyle="", label="adjusted p < 0.05 (*)"),
         Line2D([], [], color="0.3", marker="o", linestyle="", markerfacecolor="white",
-               label="p ≥ 0.05"),
+               label="adjusted p ≥ 0.05"),
     ]  # fmt: skip
     if table.has_seeds:
         label = f"a seed − {table.default_name or 'default'} mean"

@@ -175,8 +175,9 @@ def _status_note(run: pd.Series) -> str:
 
 def _only_seeds(
     store: Store, runs: pd.DataFrame, seeds: tuple[int, ...]
-) -> tuple[pd.DataFrame, str]:
-    """The runs of the given training seeds, and of none (untrained references)."""
+) -> tuple[pd.DataFrame, str | None]:
+    """The runs of the given training seeds, and of none (untrained references), and a note
+    of how many runs of other seeds were left out (None when none was)."""
     keep = runs["seed"].map(lambda s: no_seed(s) or s in seeds)
     text = ", ".join(map(str, seeds))
     if not (keep & ~runs["seed"].map(no_seed)).any():
@@ -187,7 +188,7 @@ def _only_seeds(
         )
     left = int((~keep).sum())
     note = f"training seeds {text} only (--seeds): {left} run(s) of other seeds left out"
-    return runs[keep].copy(), note
+    return runs[keep].copy(), note if left else None
 
 
 def _rows(runs: pd.DataFrame) -> pd.DataFrame:
@@ -229,7 +230,7 @@ def select_runs(
     runs["seed_key"] = [repr(seed_sort_key(s)) for s in runs["seed"]]
     if seeds is not None:
         runs, note = _only_seeds(store, runs, seeds)
-        notes.append(note)
+        notes += [note] if note else []
     superseded = _superseded(runs)
     notes += [_superseded_note(row, runs) for _, row in superseded.iterrows()]
     runs = runs[~runs["run_id"].isin(superseded["run_id"])].copy()

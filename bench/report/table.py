@@ -11,17 +11,26 @@ Definitions (the Markdown file repeats them):
 - The training seed is the unit. A row with >= 2 seeds shows the mean of its per-seed rates and
   a 95 % Student-t interval over those rates (k - 1 degrees of freedom, clipped to [0, 1]); its
   Δ vs the default and vs blind is the difference of the per-seed means with Welch's unequal-
-  variance t-test (Welch–Satterthwaite df) and its interval, and `*` (p < 0.05) comes from that
-  test. Why: a seed is the independent replicate. Episodes of one checkpoint share its weights,
-  so Wilson intervals and McNemar tests over episodes measure one checkpoint and understate the
-  variance between seeds whenever seeds disagree (Colas et al. 2018, "How many random seeds?",
-  test per-seed performance with Welch's t-test; rliable, Agarwal et al. 2021, resamples runs,
-  not episodes). With 3 seeds the t quantile is 4.30: the price of honest intervals.
-- When a row, or the row it is compared with, has one run (one seed, or an untrained reference),
-  seed variance is not estimated: the cell is the pooled rate with the Wilson interval over its
-  episodes, and its Δ is a comparison of checkpoints: the paired difference over matched episodes
-  (same variant, arm and episode seed, neither an error) with Newcombe's paired interval and the
-  exact McNemar p-value. A table with one run per row says so at the top.
+  variance t-test (Welch–Satterthwaite df) and its interval, and `*` comes from that test
+  (corrected for multiplicity, below). Why: a seed is the independent replicate. Episodes of
+  one checkpoint share its weights, so Wilson intervals and McNemar tests over episodes measure
+  one checkpoint and understate the variance between seeds whenever seeds disagree (Colas et
+  al. 2018, "How many random seeds?", test per-seed performance with Welch's t-test; rliable,
+  Agarwal et al. 2021, resamples runs, not episodes). With 3 seeds the t quantile is 4.30: the
+  price of honest intervals.
+- When a row has one run (one seed, or an untrained reference), seed variance is not estimated
+  for it: the cell is the pooled rate with the Wilson interval over its episodes. Against a row
+  with >= 2 seeds its Δ takes the run as one more seed of that row's distribution (Δ = its rate
+  minus their mean, t with k - 1 df at their SD times sqrt(1 + 1/k); `s=1vk`), so the Δ is the
+  difference of the two cells printed. Between two single runs it is a comparison of
+  checkpoints: the paired difference over matched episodes (same variant, arm and episode seed,
+  neither an error) with Newcombe's paired interval and the exact McNemar p-value (`ckpt`). A
+  table with one run per row says so at the top.
+- Multiplicity: `*` marks a p below 0.05 after correction within its family, and the adjusted p
+  stands beside the raw one: the headline cells (In-domain avg and Total) of every row against
+  one reference are one family, Holm-corrected; every other cell against it (tasks, categories,
+  clean arm; in the CSV) is one family, Benjamini–Hochberg-corrected
+  (`bench.report.comparisons`). A Welch Δ between rows of different training seeds is flagged.
 - Episode-level pairs are kept inside training seeds: a run is matched with the other row's run
   of the same training seed; two rows with no seed in common are matched on their first runs when
   one of them has a single run (so no episode is counted twice). These paired counts, summed over
@@ -35,10 +44,11 @@ Definitions (the Markdown file repeats them):
   without images): a row whose in-domain success is not significantly above it has not shown
   that it uses its images, so its name is marked `(≈ blind)`.
 - Under each section the table states the smallest difference vs the default its sample sizes
-  detect (alpha 0.05 two-sided, power 0.8): with seeds, a two-sample t-test on per-seed rates at
-  the pooled between-seed SD (noncentral t), for the rows' numbers of seeds; with one seed per
-  row, the paired difference between checkpoints (Connor's McNemar approximation). A missing `*`
-  can then be read as "no difference" or "too few seeds or episodes to tell".
+  detect (alpha 0.05 two-sided, power 0.8): with seeds, Welch's test at each row's own and the
+  reference's between-seed SD (`bench.report.inference`), per row in the CSV (`detectable`);
+  with one seed per row, the paired difference between checkpoints (Connor's McNemar
+  approximation). A missing `*` can then be read as "no difference" or "too few seeds or
+  episodes to tell".
 
 Columns appear for the tasks and categories the store holds episodes of. Rows are grouped by
 the run config's `axis` in the report's order (Fast-WAM `baseline` and the scripted `reference`
@@ -61,15 +71,14 @@ from bench.core import stats
 from bench.core.errors import UserError
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN
 from bench.report import selection as sel
+from bench.report.comparisons import with_tests
 from bench.report.table_model import (
     AVERAGE,
     BLIND_ROW,
     DEFAULT_ROW,
     GROUPS,
-    MCNEMAR,
     PAIR_COLUMNS,
     TOTAL,
-    WELCH,
     AblationTable,
 )
 from bench.report.table_notes import missing_reference_note, section_notes, seed_note
@@ -319,37 +328,6 @@ def _deltas(pairs: pd.DataFrame, only_reference: str = "only_default") -> pd.Dat
     return df
 
 
-def _with_welch(deltas: pd.DataFrame, cells: pd.DataFrame, reference: str) -> pd.DataFrame:
-    """Adds the seed-level comparison with the `reference` row (n_seeds, n_seeds_reference,
-    welch_delta, welch_ci_low/high, welch_df, welch_p_value) and the Δ the table shows: `test`
-    is `welch` where both rows have >= 2 seeds in the cell, else `mcnemar` (the checkpoints'
-    paired comparison); delta, delta_ci_low, delta_ci_high, p_value and significant follow it."""
-    spread = ["seed_mean", "seed_sd", "n_seeds"]
-    keys = ["group", "column"]
-    ref = cells.loc[cells["name"] == reference, [*keys, *spread]]
-    df = deltas.merge(cells[["name", *keys, *spread]], on=["name", *keys], how="left")
-    df = df.merge(ref, on=keys, how="left", suffixes=("", "_reference"))
-    df["n_seeds_reference"] = df["n_seeds_reference"].fillna(0).astype("int64")
-    welch = stats.welch_test(
-        df["seed_mean"], df["seed_sd"], df["n_seeds"],
-        df["seed_mean_reference"], df["seed_sd_reference"], df["n_seeds_reference"],
-    )  # fmt: skip
-    df["welch_delta"], df["welch_df"], df["welch_p_value"] = welch.delta, welch.df, welch.p_value
-    df["welch_ci_low"] = np.clip(welch.ci_low, -1.0, 1.0)
-    df["welch_ci_high"] = np.clip(welch.ci_high, -1.0, 1.0)
-    seeded = (df["n_seeds"] >= 2) & (df["n_seeds_reference"] >= 2)
-    df["test"] = np.where(seeded, WELCH, MCNEMAR)
-    for out, welch_col, pair_col in (
-        ("delta", "welch_delta", "pair_delta"),
-        ("delta_ci_low", "welch_ci_low", "pair_ci_low"),
-        ("delta_ci_high", "welch_ci_high", "pair_ci_high"),
-        ("p_value", "welch_p_value", "pair_p_value"),
-    ):
-        df[out] = np.where(seeded, df[welch_col], df[pair_col])
-    df["significant"] = df["p_value"].notna() & (df["p_value"] < stats.ALPHA)
-    return df.drop(columns=["seed_mean", "seed_sd", "seed_mean_reference", "seed_sd_reference"])
-
-
 def _comparison(
     pairs: pd.DataFrame,
     runs: pd.DataFrame,
@@ -359,7 +337,8 @@ def _comparison(
     only_reference: str,
 ) -> pd.DataFrame:
     """Δ of every other row against the `reference` row, per table cell: the episode-level pairs
-    summed over the matched seed pairs, then the seed-level test (see _with_welch)."""
+    summed over the matched seed pairs, then the test the table shows
+    (`bench.report.comparisons.with_tests`)."""
     others = [n for n in dict.fromkeys(runs["name"]) if n != reference]
     columns = [*PAIR_COLUMNS[:3], only_reference]
     pairs = pairs.rename(columns={_ONLY_REFERENCE: only_reference})
@@ -369,7 +348,7 @@ def _comparison(
                      table_columns, columns, key="name")  # fmt: skip
     axes = runs.drop_duplicates("name")[["name", "axis"]]
     deltas = axes.merge(_deltas(full, only_reference), on="name", how="right")
-    return _with_welch(deltas, cells, reference)
+    return with_tests(deltas, cells, reference, runs, only_reference)
 
 
 def _partners(runs: pd.DataFrame, reference: str) -> dict[str, str]:
@@ -402,7 +381,7 @@ def _seed_label(seed: object) -> str:
 
 def _near_blind(blind_deltas: pd.DataFrame) -> list[str]:
     """Rows with a comparison with the blind control whose in-domain average is not
-    significantly above it (p >= ALPHA or Δ <= 0), in table order."""
+    significantly above it (Holm-adjusted p >= ALPHA or Δ <= 0), in table order."""
     if blind_deltas.empty:
         return []
     avg = blind_deltas[
@@ -410,7 +389,7 @@ def _near_blind(blind_deltas: pd.DataFrame) -> list[str]:
         & (blind_deltas["column"] == AVERAGE)
         & blind_deltas["delta"].notna()
     ]
-    above = avg["significant"] & (avg["delta"] > 0)
+    above = avg["significant_adjusted"] & (avg["delta"] > 0)
     return list(avg.loc[~above, "name"])
 
 
@@ -498,7 +477,7 @@ def build_table(
     near_blind = _near_blind(blind_deltas)
     versus = "the default" if against == DEFAULT_ROW else f"{against!r}"
     notes_under = section_notes(deltas, cells, seed_cells, blind is not None, near_blind,
-                                   versus)  # fmt: skip
+                                versus, blind_deltas, default)  # fmt: skip
     return AblationTable(
         rows=found.rows,
         runs=runs,

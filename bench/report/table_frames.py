@@ -15,6 +15,7 @@ from bench.report.table_model import (
     BLIND_COLUMNS,
     NEAR_BLIND_MARK,
     PAIR_COLUMNS,
+    SEEDS,
     TOTAL,
     WELCH,
     AblationTable,
@@ -40,20 +41,29 @@ def format_cell(row: pd.Series) -> str:
     return text + (f" err={row['n_errors']}" if row["n_errors"] else "")
 
 
+SEED_FLAG_MARK = "‡"  # a Welch Δ between rows whose training seeds differ (table_notes says which)
+
+
 def format_delta(row: pd.Series, mark_checkpoints: bool = False) -> str:
-    """`+12.5* [+3.0, +21.9] p=0.012 s=3v3` (Welch over 3 and 3 seeds) or `+12.5* [+3.0, +21.9]
-    p=0.012` (paired McNemar between checkpoints; ` ckpt` after it with `mark_checkpoints`, in a
-    table that also has seed-level tests); `—` without a comparison."""
+    """`+12.5* [+3.0, +21.9] p=0.012 p_adj=0.036 s=3v3` (Welch over 3 and 3 seeds; `‡` after it
+    when the rows' seeds differ), `... s=1v6` (one run against six seeds) or `... p=0.012
+    p_adj=0.036` (paired McNemar between checkpoints; ` ckpt` after it with `mark_checkpoints`,
+    in a table that also has seed-level tests); `—` without a comparison. `*` marks the adjusted
+    p (`bench.report.comparisons`) below 0.05."""
     if pd.isna(row["delta"]):
         return "—"
-    mark = "*" if row["significant"] else ""
+    mark = "*" if row.get("significant_adjusted", row["significant"]) else ""
     p = "p=n/a" if pd.isna(row["p_value"]) else f"p={row['p_value']:.3g}"
+    adjusted = row.get("p_adjusted", np.nan)
+    if not pd.isna(adjusted):
+        p += f" p_adj={adjusted:.3g}"
     text = (
         f"{_pct(row['delta'], True)}{mark} [{_pct(row['delta_ci_low'], True)}, "
         f"{_pct(row['delta_ci_high'], True)}] {p}"
     )
-    if row.get("test") == WELCH:
-        return text + f" s={row['n_seeds']}v{row['n_seeds_reference']}"
+    if row.get("test") in (WELCH, SEEDS):
+        flag = SEED_FLAG_MARK if row.get("seed_flag") else ""
+        return text + f" s={row['n_seeds']}v{row['n_seeds_reference']}{flag}"
     return text + (" ckpt" if mark_checkpoints else "")
 
 
@@ -169,7 +179,8 @@ def _published_value(published: PublishedRow | None, group: str, column: str) ->
 
 
 DELTA_COLUMNS = [
-    "test", "delta", "delta_ci_low", "delta_ci_high", "p_value", "significant",
+    "test", "delta", "delta_ci_low", "delta_ci_high", "p_value", "significant", "family",
+    "p_adjusted", "significant_adjusted", "detectable", "seed_flag",
     "n_seeds_reference", "welch_delta", "welch_ci_low", "welch_ci_high", "welch_df",
     "welch_p_value", *PAIR_COLUMNS, "pair_delta", "pair_ci_low", "pair_ci_high", "pair_p_value",
     "pair_significant", "pair_seeds",

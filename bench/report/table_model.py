@@ -16,7 +16,9 @@ BLIND_COLUMNS = {"in_domain": "vs blind (in-domain)", "perturbed": "vs blind (To
 GROUPS = ("in_domain", "perturbed", "clean")
 AVERAGE, TOTAL = "average", "total"
 PAIR_COLUMNS = ["n_pairs", "both", "only_run", "only_default"]  # matched-pair counts vs default
-WELCH, MCNEMAR = "welch", "mcnemar"  # the test behind a Δ: seed-level, or between checkpoints
+WELCH, SEEDS, MCNEMAR = "welch", "seeds", "mcnemar"
+"""The test behind a Δ: seeds against seeds, one run against seeds, checkpoint against checkpoint
+(`bench.report.comparisons`)."""
 
 
 def column_label(group: str, column: str) -> str:

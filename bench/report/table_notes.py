@@ -14,16 +14,19 @@ import numpy as np
 import pandas as pd
 
 from bench.core import stats
+from bench.report.comparisons import POWER, SEEDS_LACKED, family_sizes, seed_range
+from bench.report.inference import welch_detectable_difference
+from bench.report.selection import no_seed
 from bench.report.table_model import (
     AVERAGE,
     BLIND_ROW,
     DEFAULT_ROW,
     NEAR_BLIND_MARK,
     TOTAL,
+    WELCH,
     column_label,
 )
 
-POWER = 0.8  # the power of the detectable differences the table states
 WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, assumed without pairs
 
 
@@ -44,19 +47,68 @@ def section_notes(
     has_blind: bool,
     near_blind: list[str],
     versus: str = "the default",
+    blind_deltas: pd.DataFrame | None = None,
+    reference: str | None = None,
 ) -> dict[str, list[str]]:
-    """The notes printed under the main section (≈ blind, power) and the clean section; `versus`
-    names the row the Δ columns compare with. Power statements with no detectable difference
-    (`none`) are folded into one short line per section."""
+    """The notes printed under the main section (≈ blind, multiplicity, seed flags, power) and
+    the clean section; `versus` names the row the Δ columns compare with. Power statements with
+    no detectable difference (`none`) are folded into one short line per section."""
     power = [
         _power_note(deltas, cells, seed_cells, group, column, versus)
         for group, column in (("in_domain", AVERAGE), ("perturbed", TOTAL), ("clean", TOTAL))
     ]
     blind = [_near_blind_note(near_blind)] if has_blind else []
+    blind_frame = blind_deltas if blind_deltas is not None else pd.DataFrame()
+    tests = multiplicity_note(deltas, blind_frame, versus)
+    tests += seed_flag_note(deltas, seed_cells, reference, versus)
     return {
-        "perturbed": blind + _power_lines(power[:2], versus),
+        "perturbed": blind + tests + _power_lines(power[:2], versus),
         "clean": _power_lines(power[2:], versus),
     }
+
+
+def multiplicity_note(deltas: pd.DataFrame, blind: pd.DataFrame, versus: str) -> list[str]:
+    """The families the table corrects over, with their sizes (none without a test)."""
+    mine, theirs = family_sizes(deltas), family_sizes(blind)
+    if not mine.get("headline") and not theirs.get("headline"):
+        return []
+    text = (
+        f"multiplicity: `*` marks an adjusted p < {stats.ALPHA}, printed as p_adj beside the raw "
+        f"p: Holm over the {mine.get('headline', 0)} Δ vs {versus} in In-domain avg and Total "
+        "(the table's headline family)"
+    )
+    if theirs.get("headline"):
+        text += f", and over the {theirs['headline']} vs blind in the same columns"
+    cells = mine.get("cells", 0) + theirs.get("cells", 0)
+    if cells:
+        text += (
+            "; every other Δ (tasks, categories, clean arm: ablation_table.csv, columns family "
+            "and p_adjusted) by Benjamini–Hochberg over its reference's cells"
+        )
+    return [text]
+
+
+def seed_flag_note(
+    deltas: pd.DataFrame, seed_cells: pd.DataFrame, reference: str | None, versus: str
+) -> list[str]:
+    """Which rows are compared with a reference of other training seeds (the `‡` of their Δ)."""
+    if deltas.empty or "seed_flag" not in deltas or reference is None:
+        return []
+    flagged = deltas[deltas["seed_flag"].fillna("") != ""].drop_duplicates("name")
+    if flagged.empty:
+        return []
+    known = seed_cells[seed_cells["seed"].map(lambda v: not no_seed(v))]
+    seeds = {name: seed_range(set(part["seed"])) for name, part in known.groupby("name")}
+    rows = "; ".join(
+        f"{name} ({seeds.get(name, '?')}{', ' + flag if flag == SEEDS_LACKED else ''})"
+        for name, flag in zip(flagged["name"], flagged["seed_flag"], strict=True)
+    )
+    return [
+        f"‡ training seeds not those of {versus} ({seeds.get(reference, '?')}): {rows}. Welch's "
+        "test needs no pairing by seed, but a difference between seed sets enters these Δ (the "
+        "replication page of `table --seeds A --replicate B` tests each row's seed sets against "
+        "each other)"
+    ]
 
 
 def _power_lines(notes: list[str | _NoPower], versus: str) -> list[str]:
@@ -113,11 +165,12 @@ def _near_blind_note(near_blind: list[str]) -> str:
     if not near_blind:
         return (
             f"every row compared with the {BLIND_ROW!r} control is significantly above it "
-            "in-domain (p < 0.05, Δ > 0)"
+            "in-domain (Holm-adjusted p < 0.05, Δ > 0)"
         )
     return (
         f"marked{NEAR_BLIND_MARK}: in-domain success not significantly above the {BLIND_ROW!r} "
-        f"control (vs blind (in-domain): p ≥ 0.05 or Δ ≤ 0), i.e. not shown to use the images: "
+        f"control (vs blind (in-domain): adjusted p ≥ 0.05 or Δ ≤ 0), i.e. not shown to use the "
+        "images: "
         + ", ".join(near_blind)
     )
 
@@ -159,11 +212,12 @@ def _power_note(
     c = cells[(cells["group"] == group) & (cells["column"] == column)]
     seeded = c[c["n_seeds"] >= 2]
     if len(seeded):
-        return _seed_power_note(seeded, seed_cells, group, column, label, versus)
+        return _seed_power_note(deltas, seeded, seed_cells, group, column, label, versus)
     return _checkpoint_power_note(deltas, cells, group, column, label, versus)
 
 
 def _seed_power_note(
+    deltas: pd.DataFrame,
     seeded: pd.DataFrame,
     seed_cells: pd.DataFrame,
     group: str,
@@ -171,28 +225,54 @@ def _seed_power_note(
     label: str,
     versus: str = "the default",
 ) -> str:
-    """The power of the seed-level test: a two-sample t-test on per-seed rates at the pooled
-    between-seed SD of the rows with >= 2 seeds, for their median (and smallest) seed count."""
-    dof = float((seeded["n_seeds"] - 1).sum())
-    pooled_sd = float(np.sqrt(((seeded["n_seeds"] - 1) * seeded["seed_sd"] ** 2).sum() / dof))
-    k = (float(np.median(seeded["n_seeds"])), float(seeded["n_seeds"].min()))
+    """The power of the seed-level test: Welch's test at each row's own and the reference's
+    between-seed SD (the `detectable` of the comparison frame), as a median and a range over the
+    rows; without a reference row of >= 2 seeds, Welch's at the pooled between-seed SD of the
+    rows with >= 2 seeds, for their median (and smallest) seed count."""
     runs = seed_cells[(seed_cells["group"] == group) & (seed_cells["column"] == column)
                       & (seed_cells["n_valid"] > 0)]  # fmt: skip
-    episodes = float(np.median(runs["n_valid"]))
-    basis = (
-        f"the pooled between-seed SD {100 * pooled_sd:.1f} pp ({len(seeded)} row(s) with ≥ 2 "
-        f"seeds, {dof:g} degrees of freedom) at a median {episodes:g} valid episodes per seed"
-    )
+    episodes = f"a median {float(np.median(runs['n_valid'])):g} valid episodes per seed"
+    head = (f"power, {label}: the smallest difference vs {versus} that Welch's test detects "
+            f"with {100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, before correction)")
+    rows = _welch_rows(deltas, group, column)
+    if len(rows):
+        d = rows["detectable"].to_numpy(dtype=float)
+        low, high = rows.iloc[int(np.argmin(d))], rows.iloc[int(np.argmax(d))]
+        spread = "" if len(rows) == 1 else (
+            f" (±{100 * low['detectable']:.1f} pp for {low['name']} to "
+            f"±{100 * high['detectable']:.1f} pp for {high['name']})")  # fmt: skip
+        return (
+            f"{head}, at each row's own and {versus}'s between-seed SD: {_pp(float(np.median(d)))}"
+            f" median over {len(rows)} row(s){spread}, at {episodes}; per row: `detectable` in "
+            "ablation_table.csv. The SDs are sample SDs, themselves uncertain with few seeds"
+        )
+    return _pooled_power_note(seeded, head, episodes)
+
+
+def _welch_rows(deltas: pd.DataFrame, group: str, column: str) -> pd.DataFrame:
+    """The Welch comparisons of one column with a finite detectable difference."""
+    if deltas.empty or "detectable" not in deltas:
+        return pd.DataFrame(columns=["name", "detectable"])
+    d = deltas[(deltas["group"] == group) & (deltas["column"] == column)
+               & (deltas["test"] == WELCH)]  # fmt: skip
+    return d[np.isfinite(d["detectable"].astype(float))]
+
+
+def _pooled_power_note(seeded: pd.DataFrame, head: str, episodes: str) -> str:
+    """Welch's detectable difference at the pooled between-seed SD (no reference to test with)."""
+    dof = float((seeded["n_seeds"] - 1).sum())
+    pooled_sd = float(np.sqrt(((seeded["n_seeds"] - 1) * seeded["seed_sd"] ** 2).sum() / dof))
     if pooled_sd == 0:
         return (
-            f"power, {label}: undefined: every row's seeds agree exactly (pooled between-seed SD "
-            "0), so the seed-level test has no variance to measure against"
+            f"{head.split(':')[0]}: undefined: every row's seeds agree exactly (pooled "
+            "between-seed SD 0), so the seed-level test has no variance to measure against"
         )
-    d = stats.detectable_two_sample_difference(pooled_sd, np.array(k), stats.ALPHA, POWER)
+    k = (float(np.median(seeded["n_seeds"])), float(seeded["n_seeds"].min()))
+    d = [welch_detectable_difference(pooled_sd, n, pooled_sd, n, stats.ALPHA, POWER) for n in k]
     return (
-        f"power, {label}: the smallest configuration-level difference vs {versus} detectable "
-        f"with {100 * POWER:.0f} % power (α = {stats.ALPHA} two-sided, two-sample t-test on "
-        f"per-seed rates, noncentral t) is {_at((d[0], d[1]), k, 'seeds', 'row')}, from {basis}"
+        f"{head}, at the pooled between-seed SD {100 * pooled_sd:.1f} pp ({len(seeded)} row(s) "
+        f"with ≥ 2 seeds, {dof:g} degrees of freedom) on both sides: "
+        f"{_at((d[0], d[1]), k, 'seeds', 'row')}, at {episodes}"
     )
 
 

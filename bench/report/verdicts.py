@@ -8,9 +8,14 @@ comparison gives:
 - our Δ: the table's own Δ vs the `default` row (the difference of per-seed means with Welch's
   interval and p when both rows have seeds, else the paired comparison of checkpoints), for
   in-domain, Total and each category;
-- a verdict per measure: `agrees` (same sign, p < 0.05), `opposite` (other sign, p < 0.05),
-  `not resolved` (p >= 0.05; with the smallest difference this table's seeds detect at 80 %
-  power), `not run` (no row of ours stands in for the report row) or `no report figure`;
+- a verdict per measure, from our Δ's interval and its p adjusted for multiplicity
+  (Benjamini–Hochberg over every cell of the page that has both figures: the page's family):
+  `agrees` (significant, same sign, and the report's Δ inside our interval or nearer 0 than all
+  of it), `weaker` (significant, same sign, our interval between 0 and the report's Δ),
+  `opposite` (significant, other sign), `not at the report's size` (not significant, the interval
+  excludes the report's Δ), `not resolved` (not significant, the interval holds the report's Δ;
+  with the smallest difference the test detects at 80 % power), `not run` (no row of ours stands
+  in for the report row) or `no report figure`;
 - the limits of the reading that the code can see: a row that evaluated the default's own
   checkpoints (its switches resolve to the default's training job at this profile), a teacher
   trained offline on the suite's own demonstrations in place of a pretrained one, one task,
@@ -22,13 +27,14 @@ this project; the verdict says whether our measurement on this suite moves the s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from bench.core import stats
+from bench.report.inference import benjamini_hochberg
 from bench.report.reference import (
     BASELINE_ROWS,
     REFERENCE_LABEL,
@@ -38,21 +44,36 @@ from bench.report.reference import (
     load_reference,
     published_row_name,
 )
-from bench.report.table_model import AVERAGE, DEFAULT_ROW, TOTAL, AblationTable
+from bench.report.table_frames import SEED_FLAG_MARK
+from bench.report.table_model import AVERAGE, DEFAULT_ROW, SEEDS, TOTAL, WELCH, AblationTable
 
-AGREES, OPPOSITE, NOT_RESOLVED = "agrees", "opposite", "not resolved"
+AGREES, WEAKER, OPPOSITE = "agrees", "weaker", "opposite"
+NOT_AT_SIZE, NOT_RESOLVED = "not at the report's size", "not resolved"
 NOT_RUN, NO_FIGURE = "not run", "no report figure"
+VERDICTS = (AGREES, WEAKER, OPPOSITE, NOT_AT_SIZE, NOT_RESOLVED, NOT_RUN, NO_FIGURE)
 BUILT_IN = ("expert", "random")  # policies that are no checkpoint of a row
-POWER = 0.8  # the power of the detectable difference a `not resolved` verdict states
 
-VERDICT_LEGEND = (
-    "Report Δ: the published row minus the published ARPS default, in points (LIBERO in-domain "
-    "average; LIBERO-Plus Total and categories). Ours: the row minus our `default` row on this "
-    "suite, with its 95 % interval and p (Welch over per-seed rates with s=kvk; a paired "
-    "comparison of checkpoints with ckpt). Verdict: agrees = same sign and p < 0.05; opposite = "
-    "other sign and p < 0.05; not resolved = p ≥ 0.05, with the smallest difference the rows' "
-    "seeds detect (80 % power, two-sided α = 0.05, the table's pooled between-seed SD)."
-)
+
+
+def verdict_legend(family: int) -> str:
+    """The page's legend, naming its family of `family` tested cells."""
+    return (
+        "Report Δ: the published row minus the published ARPS default, in points (LIBERO "
+        "in-domain average; LIBERO-Plus Total and categories). Ours: the row minus our `default` "
+        "row on this suite, with its 95 % interval (not adjusted) and p (s=kvk: Welch over "
+        "per-seed rates; s=1vk: one run against the default's k seeds; ckpt: a paired comparison "
+        f"of checkpoints), raw and adjusted: p_adj is Benjamini–Hochberg over the {family} cells "
+        "of this page that have both figures (the page's family), and significant means "
+        f"p_adj < {stats.ALPHA}. Verdict: agrees = significant, same sign, and the report's Δ "
+        "inside our interval or nearer 0 than all of it; weaker = significant, same sign, and "
+        "our interval between 0 and the report's Δ (the effect is here, smaller); opposite = "
+        "significant and of the other sign (or the report's Δ is 0); not at the report's size "
+        "= not significant, and our interval excludes the report's Δ (an effect of the report's "
+        "size is not here); not resolved = not significant, and the interval holds the report's "
+        "Δ, with the smallest difference the test detects (80 % power, two-sided α = 0.05 "
+        "before correction; Welch's at the two rows' own between-seed SDs)."
+    )
+
 
 MEASURES = (("in_domain", AVERAGE, "in-domain"), ("perturbed", TOTAL, "Total"))
 """(group, column, label) of the two headline measures: ours in-domain beside the report's
@@ -69,19 +90,26 @@ class OurDelta:
     p_value: float
     test: str
     seeds: str
+    p_adjusted: float = float("nan")
+    """p adjusted within the page's family (NaN: not yet adjusted, the raw p decides)."""
 
 
 def verdict_of(report_delta: float | None, ours: OurDelta | None) -> str:
-    """`agrees`, `opposite`, `not resolved`, `not run` or `no report figure`."""
+    """One of VERDICTS for a report Δ (points) and ours (see the module docstring)."""
     if ours is None:
         return NOT_RUN
     if report_delta is None:
         return NO_FIGURE
-    if not np.isfinite(ours.p_value) or ours.p_value >= stats.ALPHA:
-        return NOT_RESOLVED
-    if report_delta == 0:
-        return OPPOSITE  # the report saw no change; ours is a resolved change
-    return AGREES if np.sign(report_delta) == np.sign(ours.delta) else OPPOSITE
+    p = ours.p_adjusted if np.isfinite(ours.p_adjusted) else ours.p_value
+    if not np.isfinite(p):
+        return NOT_RESOLVED  # no variance to test against: the data say nothing
+    low, high, mine = 100 * ours.low, 100 * ours.high, 100 * ours.delta
+    holds = low <= report_delta <= high
+    if p >= stats.ALPHA:
+        return NOT_RESOLVED if holds else NOT_AT_SIZE
+    if report_delta == 0 or np.sign(report_delta) != np.sign(mine):
+        return OPPOSITE  # the report saw no change, or one the other way; ours is resolved
+    return AGREES if holds or abs(report_delta) < min(abs(low), abs(high)) else WEAKER
 
 
 def _report_value(row: PublishedRow, group: str, column: str) -> float | None:
@@ -113,33 +141,33 @@ def _our_rows(table: AblationTable) -> dict[str, str]:
 
 def our_delta(table: AblationTable, name: str, group: str, column: str) -> OurDelta | None:
     """The Δ vs default the table shows for one cell, or None where it has none."""
-    d = table.deltas
-    if d.empty:
+    line = _delta_line(table, name, group, column)
+    if line is None or pd.isna(line["delta"]):
         return None
-    hit = d[(d["name"] == name) & (d["group"] == group) & (d["column"] == column)]
-    if hit.empty or pd.isna(hit["delta"].iloc[0]):
-        return None
-    line = hit.iloc[0]
-    seeded = line["test"] == "welch"
-    seeds = f"s={int(line['n_seeds'])}v{int(line['n_seeds_reference'])}" if seeded else "ckpt"
+    n, k = int(line["n_seeds"]), int(line["n_seeds_reference"])
+    flag = SEED_FLAG_MARK if line.get("seed_flag") else ""
+    seeds = f"s={n}v{k}{flag}" if line["test"] in (WELCH, SEEDS) else "ckpt"
     return OurDelta(float(line["delta"]), float(line["delta_ci_low"]),
                     float(line["delta_ci_high"]), float(line["p_value"]), str(line["test"]),
                     seeds)  # fmt: skip
 
 
+def _delta_line(table: AblationTable, name: str, group: str, column: str) -> pd.Series | None:
+    d = table.deltas
+    if d.empty:
+        return None
+    hit = d[(d["name"] == name) & (d["group"] == group) & (d["column"] == column)]
+    return None if hit.empty else hit.iloc[0]
+
+
 def detectable_difference(table: AblationTable, name: str, group: str, column: str) -> float:
-    """Smallest difference (fraction) the seed-level test of `name` vs default detects with
-    POWER at the pooled between-seed SD of the table's rows with >= 2 seeds; NaN when the rows
-    have fewer than two seeds or the seeds agree exactly."""
-    cells = table.cells[(table.cells["group"] == group) & (table.cells["column"] == column)]
-    seeded = cells[cells["n_seeds"] >= 2]
-    mine = cells[cells["name"].isin([name, table.default_name])]
-    if seeded.empty or mine.empty or mine["n_seeds"].min() < 2:
+    """Smallest difference (fraction) the test of `name` vs default in one cell detects with
+    80 % power (the table's `detectable`: Welch's at the two rows' own between-seed SDs, the
+    one-vs-seeds t, or McNemar between checkpoints); NaN where it has none."""
+    line = _delta_line(table, name, group, column)
+    if line is None or "detectable" not in line or pd.isna(line["detectable"]):
         return float("nan")
-    dof = float((seeded["n_seeds"] - 1).sum())
-    pooled = float(np.sqrt(((seeded["n_seeds"] - 1) * seeded["seed_sd"] ** 2).sum() / dof))
-    k = float(mine["n_seeds"].min())
-    return float(stats.detectable_two_sample_difference(pooled, k, stats.ALPHA, POWER))
+    return float(line["detectable"])
 
 
 def _same_checkpoint_as_default(table: AblationTable, name: str) -> bool:
@@ -214,10 +242,11 @@ def _image_sizes(table: AblationTable) -> str | None:
 
 
 def verdict_frame(table: AblationTable) -> pd.DataFrame:
-    """One tidy line per report row and measure (in-domain, Total, each category)."""
+    """One tidy line per report row and measure (in-domain, Total, each category), our p
+    adjusted by Benjamini–Hochberg over the page's family (the cells with both figures)."""
     reference, ours = load_reference(), _our_rows(table)
     measures = [*MEASURES, *(("perturbed", c, c) for c in table.categories)]
-    lines = []
+    cells = []
     for key in ROW_ORDER:
         if key == DEFAULT_ROW:
             continue
@@ -226,21 +255,32 @@ def verdict_frame(table: AblationTable) -> pd.DataFrame:
         for group, column, label in measures:
             theirs = report_delta(reference, key, group, column)
             mine = our_delta(table, name, group, column) if name else None
-            verdict = verdict_of(theirs, mine)
-            detect = detectable_difference(table, name, group, column) if name else np.nan
-            lines.append({
-                "report_row": key, "row": name, "measure": label, "group": group,
-                "column": column, "report_delta": theirs,
-                "delta": None if mine is None else 100 * mine.delta,
-                "ci_low": None if mine is None else 100 * mine.low,
-                "ci_high": None if mine is None else 100 * mine.high,
-                "p_value": None if mine is None else mine.p_value,
-                "test": None if mine is None else mine.test,
-                "seeds": None if mine is None else mine.seeds,
-                "verdict": verdict,
-                "detectable": None if not np.isfinite(detect) else 100 * detect,
-                "limits": limits,
-            })  # fmt: skip
+            cells.append((key, name, limits, group, column, label, theirs, mine))
+    in_family = [c[6] is not None and c[7] is not None for c in cells]
+    raw = [c[7].p_value if tested else np.nan for c, tested in zip(cells, in_family, strict=True)]
+    adjusted = benjamini_hochberg(raw)
+    lines = []
+    for (key, name, limits, group, column, label, theirs, mine), p_adj, tested in zip(
+        cells, adjusted, in_family, strict=True
+    ):
+        if mine is not None:
+            mine = replace(mine, p_adjusted=float(p_adj))
+        detect = detectable_difference(table, name, group, column) if name else np.nan
+        lines.append({
+            "report_row": key, "row": name, "measure": label, "group": group,
+            "column": column, "report_delta": theirs,
+            "delta": None if mine is None else 100 * mine.delta,
+            "ci_low": None if mine is None else 100 * mine.low,
+            "ci_high": None if mine is None else 100 * mine.high,
+            "p_value": None if mine is None else mine.p_value,
+            "p_adjusted": None if mine is None or not np.isfinite(p_adj) else float(p_adj),
+            "in_family": tested and mine is not None and np.isfinite(mine.p_value),
+            "test": None if mine is None else mine.test,
+            "seeds": None if mine is None else mine.seeds,
+            "verdict": verdict_of(theirs, mine),
+            "detectable": None if not np.isfinite(detect) else 100 * detect,
+            "limits": limits,
+        })  # fmt: skip
     return pd.DataFrame(lines)
 
 
@@ -251,8 +291,10 @@ def _pp(value: float | None) -> str:
 def _ours_text(line: pd.Series) -> str:
     if line["delta"] is None or pd.isna(line["delta"]):
         return "—"
+    adjusted = line.get("p_adjusted")
+    p_adj = "" if adjusted is None or pd.isna(adjusted) else f" p_adj={adjusted:.2g}"
     return (f"{line['delta']:+.1f} [{line['ci_low']:+.1f}, {line['ci_high']:+.1f}] "
-            f"p={line['p_value']:.2g} {line['seeds']}")  # fmt: skip
+            f"p={line['p_value']:.2g}{p_adj} {line['seeds']}")  # fmt: skip
 
 
 def _verdict_text(line: pd.Series) -> str:
@@ -296,8 +338,7 @@ def category_frame(verdicts: pd.DataFrame, categories: list[str]) -> pd.DataFram
 def tally(verdicts: pd.DataFrame, measure: str) -> str:
     """`3 agrees, 1 opposite, 9 not resolved, ...`: the verdicts of one measure."""
     counts = verdicts.loc[verdicts["measure"] == measure, "verdict"].value_counts()
-    order = (AGREES, OPPOSITE, NOT_RESOLVED, NOT_RUN, NO_FIGURE)
-    return ", ".join(f"{counts[v]} {v}" for v in order if v in counts)
+    return ", ".join(f"{counts[v]} {v}" for v in VERDICTS if v in counts)
 
 
 def verdict_markdown(table: AblationTable, verdicts: pd.DataFrame) -> list[str]:
@@ -305,8 +346,9 @@ def verdict_markdown(table: AblationTable, verdicts: pd.DataFrame) -> list[str]:
     from bench.report.markdown import markdown_table
 
     rows = verdicts["report_row"].nunique()
-    md = [f"# Against the ARPS report, row by row ({table.suite_label})", "", VERDICT_LEGEND, "",
-          f"Report figures: {REFERENCE_LABEL}.", ""]  # fmt: skip
+    family = int(verdicts["in_family"].sum()) if "in_family" in verdicts else 0
+    md = [f"# Against the ARPS report, row by row ({table.suite_label})", "",
+          verdict_legend(family), "", f"Report figures: {REFERENCE_LABEL}.", ""]  # fmt: skip
     md += [
         f"- {label} over {rows} report rows: {tally(verdicts, label)}" for _, _, label in MEASURES
     ]
