@@ -149,7 +149,7 @@ def findings_lines(
                "set alone, starred within its own table, and the check's verdict.")  # fmt: skip
     split = f"The split ([ablation_replication.md](ablation_replication.md)): {rep.summary()}."
     lines = [BEGIN, "", f"Written by `{command}` from the store.", "", _default_sentence(table),
-             legend, "", markdown_table(headline_frame(table, rep, verdicts)), "", split]
+             "", legend, "", markdown_table(headline_frame(table, rep, verdicts)), "", split]
     failures = rep.failures
     if len(failures):
         cells = [f"{r['name']} vs {r['reference']} {r['group']} {r['column']} ({r['verdict']})"

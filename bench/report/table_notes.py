@@ -180,9 +180,12 @@ def _near_blind_note(near_blind: list[str]) -> str:
 
 def _pp(d: float) -> str:
     """A detectable difference in percentage points (`±12.3 pp`), `none` when none reaches the
-    power, `undefined` without pairs."""
+    power (or only one beyond 100 points, more than a rate can move), `undefined` without
+    pairs."""
     if np.isnan(d):
         return "undefined"
+    if np.isfinite(d) and d > 1:
+        return "none (> 100 pp)"
     return f"±{100 * d:.1f} pp" if np.isfinite(d) else "none"
 
 
@@ -239,8 +242,8 @@ def _seed_power_note(
         d = rows["detectable"].to_numpy(dtype=float)
         low, high = rows.iloc[int(np.argmin(d))], rows.iloc[int(np.argmax(d))]
         spread = "" if len(rows) == 1 else (
-            f" (±{100 * low['detectable']:.1f} pp for {low['name']} to "
-            f"±{100 * high['detectable']:.1f} pp for {high['name']})")  # fmt: skip
+            f" ({_pp(low['detectable'])} for {low['name']} to {_pp(high['detectable'])} for "
+            f"{high['name']})")  # fmt: skip
         return (
             f"{head}, at each row's own and {versus}'s between-seed SD: {_pp(float(np.median(d)))}"
             f" median over {len(rows)} row(s){spread}, at {episodes}; per row: `detectable` in "

@@ -300,7 +300,8 @@ def _ours_text(line: pd.Series) -> str:
 def _verdict_text(line: pd.Series) -> str:
     if line["verdict"] == NOT_RESOLVED and line["detectable"] is not None \
             and not pd.isna(line["detectable"]):  # fmt: skip
-        return f"not resolved (detects ±{line['detectable']:.1f})"
+        detect = line["detectable"]
+        return f"not resolved (detects {'none' if detect > 100 else f'±{detect:.1f}'})"
     return str(line["verdict"])
 
 
