@@ -5,6 +5,7 @@ from the outcome strings, numpy and scipy, never from the code under test."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.stats import levene
 from synthetic_store import fill_seeds, in_domain
 
@@ -60,6 +61,16 @@ def test_spread_test_is_brown_forsythe_against_the_default(tmp_path):
     # Two seeds cannot test a spread (both deviations from the median are equal): no p.
     assert line(frame, "blind")["Spread vs default p"] == "—"
     assert "oracle" not in set(frame["Run"])  # one run: no spread to show
+    # The section is one family: Holm's adjustment over its tests stands beside the raw p, by
+    # hand from the section's own raw p (printed to 3 significant figures, so approx).
+    tested = frame[frame["Spread vs default p"] != "—"]
+    raw = sorted(float(v) for v in tested["Spread vs default p"])
+    steps = np.maximum.accumulate([v * (len(raw) - i) for i, v in enumerate(raw)])
+    mine = float(line(frame, "steady")["Spread vs default p"])
+    expected_adj = min(1.0, steps[raw.index(mine)])
+    assert float(line(frame, "steady")["Spread vs default p_adj"]) == pytest.approx(
+        expected_adj, rel=5e-3)  # fmt: skip
+    assert line(frame, "default")["Spread vs default p_adj"] == "—"
 
 
 def test_spread_section_is_written_under_the_paired_comparisons(tmp_path):

@@ -131,7 +131,8 @@ PAIRS_LEGEND = (
     "other row's first run when they share no seed), episodes matched on variant, arm and "
     "episode seed, counts summed over the seed pairs: paired Δ [Newcombe 95 % interval], exact "
     "McNemar p, n = matched pairs. These test checkpoints, not configurations: the stars of the "
-    "main table come from the seed-level test wherever both rows have ≥ 2 seeds."
+    "main table come from the seed-level test wherever both rows have ≥ 2 seeds. Their p are "
+    "not corrected for multiplicity and mark nothing: context for the tests above, not claims."
 )
 
 

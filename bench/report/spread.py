@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
+from bench.report.inference import holm
 from bench.report.table_model import AblationTable
 
 SPREAD_COLUMNS = (("in_domain", "average", "In-domain avg"), ("perturbed", "total", "Total"))
@@ -39,7 +40,7 @@ SPREAD_LEGEND = (
     "sqrt(max(0, SD² − noise²)), the seed-to-seed SD of the recipe itself (one-way random-effects "
     "moments); spread vs the reference row: Brown–Forsythe's test (Levene's, median-centred) that "
     "the row's per-seed rates spread as much as the reference row's (≥ 3 seeds each; with few "
-    "seeds it has little power)."
+    "seeds it has little power), p raw and p_adj (Holm over this section's tests, its family)."
 )
 
 
@@ -86,7 +87,18 @@ def spread_frame(table: AblationTable) -> pd.DataFrame:
             ref = _seed_rates(seeds, reference, group, column)
             cell = pooled.loc[(name, group, column)]
             lines.append(_spread_line(axis, name, label, own, cell, ref, reference))
-    return pd.DataFrame(lines)
+    return _with_holm(pd.DataFrame(lines), reference)
+
+
+def _with_holm(frame: pd.DataFrame, reference: str | None) -> pd.DataFrame:
+    """Adds Holm's adjustment over the section's spread tests (one family) beside the raw p."""
+    if frame.empty:
+        return frame
+    raw = frame.pop("_p").to_numpy(dtype=float)
+    column = f"Spread vs {reference or '—'} p"
+    texts = ["—" if np.isnan(q) else f"{q:.3g}" for q in holm(raw)]
+    frame.insert(list(frame.columns).index(column) + 1, f"{column}_adj", texts)
+    return frame
 
 
 def _multi_seed_rows(table: AblationTable) -> list[tuple[str, str]]:
@@ -128,4 +140,5 @@ def _spread_line(
         "Beyond episodes (pp)": round(100 * excess_sd(sd, noise), 1),
         f"Spread vs {reference or '—'} p": "—" if is_reference or np.isnan(p) else f"{p:.3g}",
         "n per seed": int(np.median(own["n_valid"])),
+        "_p": p,
     }
