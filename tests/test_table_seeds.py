@@ -365,3 +365,28 @@ def test_a_policy_of_eval_beside_the_published_default_is_compared_with_its_pool
     expected = f"{100 * mine['rate'] - 100 * default['rate']:+.1f}"
     assert delta_total.startswith(expected) and delta_total.endswith(" s=1v6")  # the cells' Δ
     store.close()
+
+
+def test_rows_of_other_seeds_than_the_default_are_flagged(tmp_path):
+    """A row of seeds 0-2 against a default of 0-5 (`other seeds`) and a row with seeds the
+    default lacks are marked ‡ and named with their seeds under the table; a row of the default's
+    own seeds is not."""
+    store = Store(tmp_path / "results")
+    six = {s: (10 + s % 3, N) for s in range(6)}
+    fill_seeds(store, {
+        "default": ("default", in_domain(six)),
+        "same": ("x", in_domain({s: (12, N) if s % 2 else (14, N) for s in range(6)})),
+        "half": ("x", in_domain({0: (15, N), 1: (16, N), 2: (14, N)})),
+        "later": ("x", in_domain({6: (15, N), 7: (13, N)})),
+    })  # fmt: skip
+    table = build_table(store)
+    flags = {name: delta(table.deltas, name)["seed_flag"] for name in ("same", "half", "later")}
+    assert flags == {"same": "", "half": "other seeds", "later": "seeds the reference lacks"}
+    md = write_table(table, tmp_path / "out").markdown.read_text()
+    main = md.split("## Success under perturbation")[1].split("## Matched clean")[0]
+    rows = {line.split(" | ")[1]: line for line in main.splitlines() if line.startswith("| x |")}
+    assert " s=3v6‡ |" in rows["half"] and " s=2v6‡ |" in rows["later"]
+    assert "‡" not in rows["same"]
+    note = next(n for n in table.section_notes["perturbed"] if n.startswith("‡"))
+    assert "the default (0–5)" in note and "half (0–2)" in note
+    assert "later (6, 7, seeds the reference lacks)" in note and "same" not in note
