@@ -2,9 +2,11 @@
 
 Every atomic write goes through `bench.core.files.atomic_path`, whose temporary file comes from
 `tempfile.mkstemp` (mode 0600, which the rename would keep). One file of each writer is checked
-here: the table's files and figures, a run's eval_info.json, a job record, the grid manifest and
-a teacher cache's arrays; the rerun recordings are checked in test_inspect.py. A last test keeps
-every other module off mkstemp and NamedTemporaryFile, so that no writer bypasses the helper.
+here: the table's files and figures, a run's eval_info.json, a job record, the grid manifest, a
+teacher cache's arrays, a checkpoint of `train` (whose safetensors files `save_file` would leave
+0600) and a mini teacher's weights; the rerun recordings are checked in test_inspect.py. A last
+test keeps every other module off mkstemp and NamedTemporaryFile, so that no writer bypasses the
+helper.
 """
 
 from __future__ import annotations
@@ -104,6 +106,38 @@ def test_numpy_arrays_written_through_atomic_write_are_0644(umask_022: None, tmp
     # The teacher cache writes its fields this way (bench/teachers/cache.py).
     path = atomic_write(tmp_path / "field.npy", lambda f: np.save(f, np.zeros(3)))
     assert mode(path) == 0o644 and np.load(path).shape == (3,)
+
+
+def test_train_writes_its_checkpoint_0644(umask_022: None, tmp_path: Path, capsys) -> None:
+    """`train --out` as typed: the weights, the train state (safetensors, which sets 0600 itself),
+    a snapshot, the config, the metrics and the DONE record."""
+    from synthetic import write_synthetic_dataset
+    from test_train import TINY
+
+    data = write_synthetic_dataset(tmp_path / "data")
+    sets = {**TINY, "steps": 2, "snapshot_every": 2}
+    argv = ["train", "--data", str(data), "--out", str(tmp_path / "ck"), "--no-progress"]
+    assert main(argv + [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]) == 0
+    capsys.readouterr()
+    written = sorted(p for p in (tmp_path / "ck").rglob("*") if p.is_file())
+    names = {p.relative_to(tmp_path / "ck").as_posix() for p in written}
+    assert {"model.safetensors", "train_state.safetensors", "config.json", "metrics.jsonl",
+            "DONE", "snapshots/step_000002/model.safetensors"} <= names  # fmt: skip
+    assert {p.name: oct(mode(p)) for p in written} == {p.name: "0o644" for p in written}
+
+
+def test_a_mini_teacher_is_saved_0644(umask_022: None, tmp_path: Path) -> None:
+    from synthetic_episodes import write_dataset
+    from test_teachers import TINY
+
+    from bench.teachers import train_teacher
+    from bench.teachers.training import with_overrides
+
+    data = write_dataset(tmp_path / "data", episodes_per_task=1, steps=40)
+    args = with_overrides("quick", **{**TINY, "steps": 1})
+    train_teacher("dino-mini", data, out=tmp_path / "teacher", args=args, progress=False)
+    for name in ("model.safetensors", "config.json"):
+        assert mode(tmp_path / "teacher" / name) == 0o644, name
 
 
 def test_no_module_creates_temporary_files_around_the_helper() -> None:

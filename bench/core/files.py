@@ -4,8 +4,9 @@ Every writer of a recorded artefact (dataset meta, teacher caches, checkpoints, 
 results manifest, reports, figures, recordings) goes through `atomic_path`: the content is
 written to a temporary file beside the target and renamed over it in one step, so a reader sees
 either the old file or the new one. The renamed file gets the mode `open()` would have given it
-(0644 under the usual umask 022), not the 0600 of `tempfile.mkstemp`: results are meant to be
-read by the colleagues sharing a machine.
+(0644 under the usual umask 022), not the 0600 of `tempfile.mkstemp` nor whatever mode the writer
+set (safetensors writes 0600): results and checkpoints are meant to be read by the colleagues
+sharing a machine.
 """
 
 from __future__ import annotations
@@ -52,13 +53,16 @@ def atomic_path(path: str | Path, fsync: bool = False) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    mode = default_file_mode()
     try:
-        os.fchmod(fd, default_file_mode())  # mkstemp's 0600 would survive the rename
+        os.fchmod(fd, mode)  # mkstemp's 0600 would survive the rename
     finally:
         os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
+        # Again after the writer: some set the mode themselves (safetensors' save_file: 0600).
+        os.chmod(tmp, mode)
         if fsync:
             with open(tmp, "rb+") as f:
                 os.fsync(f.fileno())

@@ -16,6 +16,7 @@ import torch
 
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import UserError
+from bench.core.files import atomic_path, atomic_write_json
 from bench.core.schedules import cosine_decay, warmup_fraction
 from bench.core.vocabulary import MINI_TEACHERS
 from bench.teachers.bank import load_bank
@@ -23,7 +24,7 @@ from bench.teachers.episodes import dataset_hash
 from bench.teachers.objectives import OBJECTIVES
 from bench.teachers.registry import mini_dir
 from models.teachers.mini import OBJECTIVES as NAME_TO_OBJECTIVE
-from models.teachers.mini import MiniConfig, save_mini
+from models.teachers.mini import MiniConfig, MiniEncoder
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,18 @@ def _loop(objective, opt, bank, rng, args, cfg, dev, state_path, label, progress
             last_save = now
     bar.close()
     return resumed_from, step, elapsed, losses
+
+
+def save_mini(directory: Path, name: str, cfg: MiniConfig, encoder: MiniEncoder, info: dict):
+    """Writes model.safetensors + config.json (what `models.teachers.mini.load_mini` reads), each
+    to a temporary name and then renamed, with the mode the umask gives."""
+    from safetensors.torch import save_file
+
+    state = {k: v.detach().cpu().contiguous() for k, v in encoder.state_dict().items()}
+    with atomic_path(directory / "model.safetensors") as tmp:
+        save_file(state, str(tmp), metadata={"name": name})
+    config = {"name": name, "config": asdict(cfg), "training": info}
+    atomic_write_json(directory / "config.json", config, indent=2)
 
 
 def _mean(values: list[float]) -> float:

@@ -16,7 +16,7 @@ Only the encoder is served; the training parts live here too so that checkpoints
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -218,22 +218,9 @@ class MiniTeacherAdapter(TeacherAdapter):
         return pool_tokens(tokens.reshape(batch, self.cfg.times, g, g, self.cfg.dim))
 
 
-def save_mini(directory: Path, name: str, cfg: MiniConfig, encoder: MiniEncoder, info: dict):
-    """Writes model.safetensors + config.json, each to a temporary name and then renamed."""
-    from safetensors.torch import save_file
-
-    directory.mkdir(parents=True, exist_ok=True)
-    tmp = directory / "model.safetensors.tmp"
-    state = {k: v.detach().cpu().contiguous() for k, v in encoder.state_dict().items()}
-    save_file(state, str(tmp), metadata={"name": name})
-    tmp.replace(directory / "model.safetensors")
-    text = json.dumps({"name": name, "config": asdict(cfg), "training": info}, indent=2)
-    (directory / "config.json.tmp").write_text(text + "\n")
-    (directory / "config.json.tmp").replace(directory / "config.json")
-
-
 def load_mini(directory: Path, name: str, train_command: str) -> MiniTeacherAdapter:
-    """Loads a mini teacher saved by `save_mini`; `train_command` goes into the error."""
+    """Loads a mini teacher saved by `bench.teachers.training.save_mini`; `train_command` goes
+    into the error."""
     from safetensors.torch import load_file
 
     weights, config = directory / "model.safetensors", directory / "config.json"
