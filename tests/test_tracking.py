@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -20,6 +23,8 @@ from bench.store import Store
 from bench.tracking import TrackingOptions, WandbSettings, require_wandb
 from bench.tracking.evaluation import log_evaluation
 from bench.training.trainer import fit
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
@@ -186,6 +191,77 @@ def test_track_without_wandb_is_refused_with_the_install_command(
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "--track" in err and "pip install 'arps-bench[wandb]'" in err
+
+
+def without_login(tmp_path: Path, **env: str) -> dict[str, str]:
+    """An environment with no W&B credentials anywhere W&B looks: no WANDB_* variables, a HOME
+    without ~/.netrc or W&B settings, plus `env`."""
+    home = tmp_path / "home"
+    home.mkdir(exist_ok=True)
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_") and k != "NETRC"}
+    return clean | {"HOME": str(home), "WANDB_CONFIG_DIR": str(home / "wandb")} | env
+
+
+def cli(argv: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
+    """The CLI in a fresh process: W&B reads its settings once per process."""
+    return subprocess.run([sys.executable, "-m", "bench.cli", *argv], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+
+
+@needs_wandb
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_track_without_a_login_is_one_line_before_anything_is_written(
+    tmp_path: Path, command: str
+) -> None:
+    """No network is asked: the check reads W&B's credentials the way `wandb.init` would."""
+    from synthetic import write_synthetic_dataset
+
+    work = tmp_path / "work"
+    work.mkdir()
+    if command == "train":
+        data = write_synthetic_dataset(tmp_path / "data")
+        argv = ["train", "--data", str(data), "--out", "ck", "--set", "steps=2"]
+    else:
+        argv = ["eval", str(REPO / "suites" / "quick.yaml"), "--policy", "random",
+                "--results", "results"]  # fmt: skip
+    done = cli([*argv, "--track", "--no-progress"], work, without_login(tmp_path))
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("error: --track: no W&B login")
+    assert "wandb login" in done.stderr and "WANDB_MODE=offline" in done.stderr
+    assert list(work.iterdir()) == []  # no checkpoint folder, no store, no wandb/ folder
+
+
+@needs_wandb
+@pytest.mark.parametrize(
+    ("env", "netrc", "refused"),
+    [
+        ({}, False, "no W&B login"),
+        ({"WANDB_MODE": "offline"}, False, None),
+        ({"WANDB_MODE": "disabled"}, False, None),
+        ({"WANDB_API_KEY": "k" * 40}, False, None),
+        ({}, True, None),  # what `wandb login` leaves: a ~/.netrc entry for the W&B host
+        ({"WANDB_API_KEY": "short"}, False, "not usable: WANDB_API_KEY invalid"),
+    ],
+    ids=["nothing", "offline", "disabled", "api-key", "netrc", "malformed-key"],
+)
+def test_the_login_check_reads_what_wandb_reads(
+    tmp_path: Path, env: dict, netrc: bool, refused: str | None
+) -> None:
+    environ = without_login(tmp_path, **env)
+    if netrc:
+        environ["WANDB_BASE_URL"] = "https://api.wandb.ai"
+        path = Path(environ["HOME"]) / ".netrc"
+        path.write_text(f"machine api.wandb.ai\n  login user\n  password {'n' * 40}\n")
+        path.chmod(0o600)
+    probe = "from bench.tracking.wandb import login_problem; print(login_problem())"
+    done = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=environ,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    answer = done.stdout.strip().splitlines()[-1]
+    if refused is None:
+        assert answer == "None"
+    else:
+        assert refused in answer and "wandb login" in answer
 
 
 def test_grid_jobs_log_under_readable_names_and_tracking_changes_no_key(tmp_path: Path) -> None:

@@ -117,6 +117,8 @@ def _checkpoint_steps(policy: str) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    # --track without wandb or without a login is refused first, before the simulator loads.
+    wandb = wandb_settings(args)
     from bench.evaluation.evaluate import evaluate_run
     from bench.policies.specs import default_run_name
     from bench.store import Store
@@ -124,7 +126,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.connect_timeout is not None and not args.connect_timeout >= 0:
         raise UserError(f"--connect-timeout: expected seconds >= 0, got {args.connect_timeout}")
     name = args.name or default_run_name(args.policy)
-    wandb = wandb_settings(args)  # refused before anything runs when wandb is missing
     # An explicit name enters the run config, hence the run id: `--name` starts a new run. The
     # default name does not, so runs evaluated without one keep their ids.
     config = {"axis": args.axis, **({"name": args.name} if args.name else {})}

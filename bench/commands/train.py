@@ -9,7 +9,12 @@ from typing import TYPE_CHECKING
 from bench.commands import DeferredEpilogFormatter, add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
-from bench.tracking import TrackingOptions, add_tracking_options, wandb_settings
+from bench.tracking import (
+    TrackingOptions,
+    WandbSettings,
+    add_tracking_options,
+    wandb_settings,
+)
 
 if TYPE_CHECKING:
     from bench.training.trainer import TrainConfig
@@ -95,10 +100,12 @@ def _config(args: argparse.Namespace) -> TrainConfig:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    wandb = wandb_settings(args)  # --track without wandb or a login: refused before torch loads
     from bench.training.trainer import train
 
     cfg = _config(args)
-    out = train(cfg, args.data, args.out, progress=progress(args), tracking=_tracking(args, cfg))
+    tracking = _tracking(args, cfg, wandb)
+    out = train(cfg, args.data, args.out, progress=progress(args), tracking=tracking)
     done = json.loads((out / "DONE").read_text())
     rate = done.get("samples_per_s")
     speed = f", {rate} samples/s" if rate else " (already finished)"
@@ -107,7 +114,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _tracking(args: argparse.Namespace, cfg: TrainConfig) -> TrackingOptions:
+def _tracking(
+    args: argparse.Namespace, cfg: TrainConfig, wandb: WandbSettings | None
+) -> TrackingOptions:
     """TensorBoard in CKPT/tensorboard (and W&B with --track): the `--set` switches, the seed
     and the profile as hyperparameters."""
     from pathlib import Path
@@ -119,7 +128,7 @@ def _tracking(args: argparse.Namespace, cfg: TrainConfig) -> TrackingOptions:
     hparams |= {name: resolved[name] for name in names if name in resolved}
     return TrackingOptions(
         session=str(out / TENSORBOARD_DIR), kind="train", name=f"{out.name} train",
-        hparams=hparams, wandb=wandb_settings(args),
+        hparams=hparams, wandb=wandb,
     )  # fmt: skip
 
 

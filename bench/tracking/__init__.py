@@ -27,6 +27,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from bench.core.errors import UserError
 from bench.tracking.base import (
     DEFAULT_PROJECT,
     WANDB_INSTALL,
@@ -76,10 +77,16 @@ def add_tracking_options(parser: argparse.ArgumentParser) -> None:
 
 def wandb_settings(args: argparse.Namespace, group: str | None = None) -> WandbSettings | None:
     """The W&B settings of a command's `--track` options (None without `--track`); refuses
-    `--track` without the wandb package."""
+    `--track` without the wandb package or without a W&B login (offline mode needs none), before
+    the command writes anything."""
     if not getattr(args, "track", False):
         return None
     require_wandb()
+    from bench.tracking.wandb import login_problem
+
+    problem = login_problem()
+    if problem is not None:
+        raise UserError(problem)
     return WandbSettings(
         project=args.wandb_project_name, entity=args.wandb_entity,
         group=args.wandb_group or group,
