@@ -37,6 +37,18 @@ class ExplodingPolicy:
         return np.zeros((4, 4), np.float32)
 
 
+class WideActionsPolicy:
+    """Answers with 7-wide actions (a joint-space policy) where the suite's control mode takes 4."""
+
+    name, needs_images, needs_privileged = "seven-wide", False, False
+
+    def reset(self, task: str, instruction: str, seed: int) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return np.zeros((16, 7), np.float32)
+
+
 class CountingPolicy:
     """Records whether it was given images, to check render-on-demand."""
 
@@ -87,6 +99,20 @@ def test_errors_are_recorded_as_errors(env_pool, quick_suite) -> None:
     out = run_episode(env_pool.get("PushCube-v1"), ExplodingPolicy(), v, replan=4)
     assert out.success is None and out.error.startswith("policy: RuntimeError: boom")
     assert out.steps == 8
+
+
+def test_a_wrong_action_shape_is_the_policys_error_naming_both_shapes(
+    env_pool, quick_suite
+) -> None:
+    """Blamed on the policy, by name, with the chunk it returned and the shape the control mode
+    takes, before the simulator is handed a wrong action."""
+    v = quick_suite.in_domain("PushCube-v1")[0]
+    out = run_episode(env_pool.get("PushCube-v1"), WideActionsPolicy(), v)
+    assert out.success is None and out.steps == 0
+    assert out.error == (
+        "policy: 'seven-wide' returned actions of shape (16, 7); expected [chunk, 4] (control "
+        "mode pd_ee_delta_pos)"
+    )
 
 
 def test_render_on_demand(env_pool, quick_suite) -> None:

@@ -373,8 +373,13 @@ def test_a_rerun_against_a_server_without_a_policy_id_says_it_reused_episodes(
 REPLY_TIMEOUT_S = 3.0
 MISBEHAVING: list[tuple[str, Reply, str]] = [
     ("nan", lambda obs: {"actions": np.full((8, 4), np.nan)}, "not all finite"),
-    ("wrong_width", lambda obs: {"actions": np.zeros((8, 7))}, "expected actions [chunk, 4]"),
-    ("one_dim", lambda obs: {"actions": np.zeros(4)}, "got shape (4,)"),
+    (
+        "wrong_width",
+        lambda obs: {"actions": np.zeros((8, 7))},
+        "('remote:openpi-style') replied with actions of shape (8, 7); expected actions [chunk, 4] "
+        "(pd_ee_delta_pos)",
+    ),
+    ("one_dim", lambda obs: {"actions": np.zeros(4)}, "actions of shape (4,)"),
     ("no_actions", lambda obs: {"action": np.zeros((8, 4))}, "expected a reply with 'actions'"),
     ("error", lambda obs: "Traceback ...\nValueError: bad prompt\n", "ValueError: bad prompt"),
     ("silent", lambda obs: None, f"no reply within {REPLY_TIMEOUT_S:g} s"),

@@ -345,7 +345,10 @@ class RemotePolicy:
         dim = self.action_dim
         shape_ok = actions.ndim == 2 and actions.shape[0] >= 1
         if not shape_ok or actions.shape[1] != (dim or actions.shape[1]):
-            raise ValueError(f"expected actions [chunk, {dim or 'A'}], got shape {actions.shape}")
+            raise ValueError(
+                f"the server at {self.spec.url} ({self.name!r}) replied with actions of shape "
+                f"{actions.shape}; expected actions [chunk, {dim or 'A'}] ({self.control_mode})"
+            )
         if not np.all(np.isfinite(actions)):
             raise ValueError(f"the {actions.shape} actions are not all finite")
         return actions

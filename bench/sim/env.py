@@ -127,6 +127,11 @@ class SuiteEnv:
     def max_steps(self) -> int:
         return self.spec.max_episode_steps
 
+    @property
+    def action_dim(self) -> int:
+        """Width of one action in the task's control mode (4 for pd_ee_delta_pos)."""
+        return int(self._env.single_action_space.shape[-1])
+
     def reset(self, variant: Variant) -> None:
         """Builds the variant's scene (reconfiguring only if needed) and resets on its seed."""
         if variant.task != self.task:

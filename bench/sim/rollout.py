@@ -84,8 +84,9 @@ def run_episode(
         # Observers (data collection, recordings) read the simulator state too.
         state = bool(getattr(policy, "needs_privileged", True) or observer)
         obs = env.observe(render=render_query, privileged=state)
+        expected = (env.action_dim, env.spec.control_mode)
         while steps < env.max_steps and not success:
-            chunk = _query(policy, obs)
+            chunk = _query(policy, obs, expected)
             queries += 1
             if observer:
                 observer.on_query(steps, obs, chunk, policy)
@@ -122,14 +123,23 @@ def run_episode(
     )
 
 
-def _query(policy: Policy, obs: Observation) -> np.ndarray:
-    """Asks the policy for a chunk; anything it raises or returns malformed is a policy error."""
+def _query(policy: Policy, obs: Observation, expected: tuple[int, str] | None = None) -> np.ndarray:
+    """Asks the policy for a chunk; anything it raises or returns malformed is a policy error,
+    which names the policy, the shape it returned and the shape the task's control mode takes
+    (`expected`: action width and control mode; any width without it), before the simulator is
+    handed a wrong action."""
     try:
         chunk = np.asarray(policy.act(obs), dtype=np.float32)
     except Exception as err:
         raise _PolicyError(f"{type(err).__name__}: {err} [{_where(err)}]") from err
-    if chunk.ndim != 2 or chunk.shape[0] < 1 or not np.all(np.isfinite(chunk)):
-        raise _PolicyError(f"expected a finite [chunk, action_dim] array, got {chunk.shape}")
+    name = getattr(policy, "name", type(policy).__name__)
+    dim, mode = expected if expected else (None, None)
+    if chunk.ndim != 2 or chunk.shape[0] < 1 or (dim is not None and chunk.shape[1] != dim):
+        want = f"[chunk, {dim}] (control mode {mode})" if dim else "[chunk, action_dim]"
+        shape = tuple(chunk.shape)
+        raise _PolicyError(f"{name!r} returned actions of shape {shape}; expected {want}")
+    if not np.all(np.isfinite(chunk)):
+        raise _PolicyError(f"{name!r} returned non-finite actions (shape {tuple(chunk.shape)})")
     return chunk
 
 
