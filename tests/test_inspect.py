@@ -10,6 +10,7 @@ import sqlite3
 import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -411,11 +412,22 @@ def test_selection_and_setup_errors(results, small_suite, tmp_path, capsys) -> N
     suite, policy, replan = replay_setup(info)
     assert replan == 8 and policy.name == "expert" and suite.raw_hash == info["suite_hash"]
 
+
+def test_a_name_two_runs_share_gives_the_newest_and_lists_the_other(small_suite, tmp_path):
+    """A rerun after a fix keeps the name: `inspect --run NAME` replays the newest run, the one
+    `table` shows, and says which the other is and how to pick it."""
     two = Store(tmp_path / "two")
-    for axis in ("a", "b"):
-        two.ensure_run("same", {"axis": axis}, "random", small_suite, "h")
-    with pytest.raises(UserError, match="matches 2 runs"):
-        resolve_run(two, "same")
+    old = two.ensure_run("same", {"axis": "a"}, "random", small_suite, "h", "c0ffee0")
+    time.sleep(0.01)  # updated_at counts milliseconds
+    new = two.ensure_run("same", {"axis": "b"}, "random", small_suite, "h", "c0ffee0")
+    notes: list[str] = []
+    assert resolve_run(two, "same", notes.append) == new
+    (note,) = notes
+    assert note.startswith("note: 2 runs are named 'same'; replaying the newest")
+    replayed, others = note.split("the others")
+    assert new in replayed and old not in replayed and old in others
+    assert "--run RUN_ID" in note and "commit c0ffee0" in note
+    assert resolve_run(two, old) == old  # the other by its id
 
 
 def test_spawn_without_display_explains(monkeypatch, tmp_path) -> None:

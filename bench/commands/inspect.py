@@ -18,7 +18,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--results", default="results", help="results directory (store.sqlite)")
     parser.add_argument(
-        "--run", default=None, help="run id, id prefix or name (default: the latest updated run)"
+        "--run",
+        default=None,
+        help="run id, id prefix or name (default: the latest updated run); a name several runs "
+        "share gives the newest of them, as `table` does, and lists the others",
     )
     which = parser.add_mutually_exclusive_group()
     which.add_argument(

@@ -44,12 +44,12 @@ import rerun.blueprint as rrb
 from bench.core.errors import UserError
 from bench.core.files import atomic_path
 from bench.core.vocabulary import VIEWS
+from bench.inspection.runs import replay_setup, resolve_run
 from bench.policies.protocol import Observation, Policy
-from bench.policies.specs import identity_needs_policy, load_policy, policy_identity
 from bench.sim.env import EnvPool
 from bench.sim.rollout import EpisodeOutcome, run_episode
 from bench.store import ARMS, Store
-from bench.suite import Suite, Variant, load_suite
+from bench.suite import Suite, Variant
 from bench.tasks import DEFAULT_WORKSPACE
 
 TIMELINE = "step"
@@ -148,25 +148,6 @@ def _outcome_text(success: bool | None, steps: int, error: str | None) -> str:
 # -- choosing what to replay ---------------------------------------------------------------------
 
 
-def resolve_run(store: Store, run: str | None) -> str:
-    """The run id for `run` (id, unique id prefix or name); the latest-updated run when None."""
-    runs = store.runs_df()
-    if runs.empty:
-        raise UserError(f"{store.path}: the store holds no runs; evaluate a policy first")
-    if run is None:
-        return str(runs.sort_values(["updated_at", "run_id"]).iloc[-1]["run_id"])
-    if run in set(runs["run_id"]):
-        return run
-    for candidates in (runs[runs["name"] == run], runs[runs["run_id"].str.startswith(run)]):
-        if len(candidates) == 1:
-            return str(candidates.iloc[0]["run_id"])
-        if len(candidates) > 1:
-            ids = ", ".join(candidates["run_id"])
-            raise UserError(f"--run {run!r} matches {len(candidates)} runs ({ids}); pass a run id")
-    known = ", ".join(f"{r.name} ({r.run_id})" for r in runs.itertuples())
-    raise UserError(f"{store.path}: no run with id or name {run!r} (runs: {known})")
-
-
 def select_episodes(episodes: pd.DataFrame, args: InspectArgs) -> pd.DataFrame:
     """The stored episodes that `args` asks for, in store order."""
     if args.failures and args.variants:
@@ -189,41 +170,6 @@ def select_episodes(episodes: pd.DataFrame, args: InspectArgs) -> pd.DataFrame:
     if args.arm is not None:
         chosen = chosen[chosen["arm"] == args.arm]
     return chosen.head(args.limit) if args.limit else chosen
-
-
-def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
-    """The suite, policy and replan interval of a run, checked against what the run stored."""
-
-    where = f"run {info['run_id']} ({info['name']})"
-    if not info.get("suite_path"):
-        raise UserError(f"{where}: the run stores no suite path, so it cannot be replayed")
-    if not Path(info["suite_path"]).is_file():
-        raise UserError(
-            f"{where}: its suite file {info['suite_path']} is not found from {Path.cwd()} "
-            "(a relative path is relative to where the evaluation ran)"
-        )
-    suite = load_suite(info["suite_path"])
-    if suite.raw_hash != info["suite_hash"]:
-        raise UserError(
-            f"{where}: {info['suite_path']} has changed since the run (suite hash "
-            f"{suite.raw_hash}, the run used {info['suite_hash']}); its episodes cannot be replayed"
-        )
-    config = info["config"]
-    replan = config.get("replan")
-    if not isinstance(replan, int) or replan < 1:
-        raise UserError(f"{where}: config.replan must be a positive integer, got {replan!r}")
-    spec = info["policy"]
-    # An import spec's identity includes the weights_hash of the object it builds (a policy
-    # server's, its metadata), so it is built first; a checkpoint is loaded only once its files
-    # are known to be the evaluated ones.
-    policy = load_policy(spec, suite) if identity_needs_policy(spec) else None
-    identity = policy_identity(spec, policy)
-    if config.get("policy") not in (None, identity):
-        raise UserError(
-            f"{where}: policy {spec!r} is now {identity}, the run evaluated "
-            f"{config['policy']}; its episodes cannot be replayed with it"
-        )
-    return suite, policy if policy is not None else load_policy(spec, suite), replan
 
 
 # -- recording one episode -----------------------------------------------------------------------
@@ -580,7 +526,7 @@ def inspect_episodes(args: InspectArgs, echo: Callable[[str], None] = print) -> 
     Prints (through `echo`) one line per episode as it finishes, then how to open the files.
     """
     store = Store(args.results, create=False)
-    run_id = resolve_run(store, args.run)
+    run_id = resolve_run(store, args.run, echo)
     info = store.run_info(run_id)
     chosen = select_episodes(store.episodes_df([run_id]), args)
     out_dir = Path(args.out) / _safe(info["name"])
@@ -771,6 +717,7 @@ __all__ = [
     "read_blueprint",
     "read_recording",
     "record_episode",
+    "replay_setup",
     "recording_path",
     "resolve_run",
     "select_episodes",
