@@ -1,5 +1,6 @@
 """Not-found errors name the valid choices, or the nearest ones where there are many: a typo in
-a task, a category, a variant id or a suite file names its fix (exit status 2, no traceback)."""
+a task, a category, a variant id, a suite file or a `--set` key names its fix (exit status 2, no
+traceback)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,23 @@ NOT_FOUND = [
         "in suites: ",
     ),
     (["list", "nowhere/quick.yaml"], "expected an existing YAML file (no directory nowhere)"),
+    (
+        ["eval", "suites/quick.yaml", "--policy", "random", "--category", "camra"],
+        "unknown category 'camra' (did you mean 'camera'? valid: background, camera, in_domain, "
+        "language, layout, light, noise, robot)",
+    ),
+    (
+        ["eval", "suites/quick_push.yaml", "--policy", "random", "--category", "in-domain"],
+        "unknown category 'in-domain' (did you mean 'in_domain'? valid: ",
+    ),
+    (
+        ["train", "--data", "DIR", "--out", "CKPT", "--set", "num_state_token=4"],
+        "--set: num_state_token: unknown key (nearest: num_state_tokens; ",
+    ),
+    (
+        ["train", "--data", "DIR", "--out", "CKPT", "--set", "model.widht=4"],
+        "--set: model.widht: unknown key (nearest: width; ",
+    ),
 ]
 
 

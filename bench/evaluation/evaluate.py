@@ -50,7 +50,7 @@ def plan_episodes(
     cats = list(categories) if categories else [IN_DOMAIN, *suite.categories]
     for c in cats:
         if c != IN_DOMAIN and c not in CATEGORIES:
-            raise UserError(f"unknown category {c!r} (known: {IN_DOMAIN}, {', '.join(CATEGORIES)})")
+            raise UserError(f"unknown category {c!r}{choices_hint(c, [IN_DOMAIN, *CATEGORIES])}")
         if c != IN_DOMAIN and c not in suite.categories:
             known = [IN_DOMAIN, *suite.categories]
             raise UserError(f"category {c!r} is not in suite {suite.path}{choices_hint(c, known)}")

@@ -34,7 +34,7 @@ from safetensors.torch import load_file, save_file
 
 from bench.analysis.sensitivity import draw_windows, measure
 from bench.core.devices import device_label, resolve_device
-from bench.core.errors import ConfigError, UserError
+from bench.core.errors import ConfigError, UserError, choices_hint
 from bench.core.files import atomic_path, atomic_write_json, atomic_write_text
 from bench.core.schedules import warmup_then_cosine
 from bench.data.episodes import load_meta
@@ -235,8 +235,8 @@ def _locate(key: str) -> tuple[str, str]:
         return "model", name
     if section in ("", "train") and name in TRAIN_TYPES:
         return "train", name
-    known = ", ".join(sorted([*MODEL_TYPES, *TRAIN_TYPES]))
-    raise ConfigError("--set", key, f"unknown key (known keys: {known})")
+    hint = choices_hint(name, [*MODEL_TYPES, *TRAIN_TYPES], label="keys")
+    raise ConfigError("--set", key, f"unknown key{hint}; `train --help` lists every key")
 
 
 def _coerce(value: Any, kind: type, source: str, name: str) -> Any:
