@@ -96,3 +96,45 @@ def test_bad_reference_file_names_file_and_field(tmp_path):
         load_reference(bad)
     with pytest.raises(UserError, match="published figures not found"):
         load_reference(tmp_path / "missing.yaml")
+
+
+@pytest.mark.parametrize(
+    ("rows", "against", "says"),
+    [
+        (("oracle", "expert_like"), None, "rows: expert_like, oracle); none of them is named"),
+        (("teacher_none", "fast_wam"), None, "the report's figures for teacher_none, fast_wam"),
+        (("default", "teacher_none"), "teacher_none", "--against teacher_none compares with"),
+    ],
+    ids=["no-report-row", "no-default", "against"],
+)
+def test_table_reference_says_why_it_wrote_no_verdicts(
+    rows, against, says, tmp_path, capsys
+) -> None:
+    """`table --reference` writes ablation_reference.{md,csv} only beside a `default` row and
+    Δ vs it; otherwise one note says why, and nothing is written in their place."""
+    from test_report import OUTCOMES, fill
+
+    from bench.cli import main
+    from bench.store import Store
+
+    outcomes = {name: OUTCOMES.get(name, OUTCOMES["oracle"]) for name in rows}
+    fill(Store(tmp_path / "results"), outcomes)
+    argv = ["table", "--results", str(tmp_path / "results"), "--reference"]
+    assert main(argv + (["--against", against] if against else [])) == 0
+    out = capsys.readouterr().out
+    (note,) = [line for line in out.splitlines() if "ablation_reference" in line]
+    assert note.startswith("note: --reference wrote no ablation_reference.{md,csv}: ")
+    assert says in note, note
+    assert not list((tmp_path / "results").glob("ablation_reference.*"))
+
+
+def test_table_reference_writes_the_verdicts_beside_a_default_row(tmp_path, capsys) -> None:
+    from test_report import OUTCOMES, fill
+
+    from bench.cli import main
+    from bench.store import Store
+
+    fill(Store(tmp_path / "results"), OUTCOMES)
+    assert main(["table", "--results", str(tmp_path / "results"), "--reference"]) == 0
+    assert "wrote no ablation_reference" not in capsys.readouterr().out
+    assert (tmp_path / "results" / "ablation_reference.md").stat().st_size > 0

@@ -6,6 +6,7 @@ import argparse
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from bench.report.output import TableReport
     from bench.report.replication import Replication
 
 
@@ -71,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
                             args.against)  # fmt: skip
         print("\n".join(report.summary_lines()))
         print_curves(args.results, args.out)
+        if args.reference and not report.written.verdicts:
+            print(no_verdicts_note(report))
         return 0
     if seeds is None:
         raise UserError("--replicate: give the first seed set with --seeds, e.g. --seeds 0,1,2")
@@ -83,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
     for label, report in ((args.seeds, first), (args.replicate, second)):
         print(f"## seeds {label}")
         print("\n".join(report.summary_lines()))
+    if args.reference and not first.written.verdicts:
+        print(no_verdicts_note(first))
     for line in replication_lines(rep):
         print(line)
     print("wrote " + ", ".join(map(str, written)))
@@ -95,6 +100,30 @@ def print_curves(results: str, out: str | None) -> None:
 
     path, what = write_curves(results, out)
     print(("wrote " if path else "note: ") + what)
+
+
+def no_verdicts_note(report: TableReport) -> str:
+    """Why `--reference` wrote no ablation_reference.{md,csv}: those files set the report's Δ of
+    each ablation beside ours, both vs the row named `default`."""
+    from bench.report.reference import published_row_name
+    from bench.report.table_model import DEFAULT_ROW
+
+    table = report.table
+    head = (
+        "note: --reference wrote no ablation_reference.{md,csv}: those files set the report's Δ "
+        f"of each ablation beside ours, both vs the row named {DEFAULT_ROW!r}"
+    )
+    if table.default_name not in (None, DEFAULT_ROW):
+        return f"{head}, and --against {table.default_name} compares with another row"
+    names = list(dict.fromkeys(table.rows["name"]))
+    matched = [name for name in names if published_row_name(name)]
+    beside = (
+        f"the report's figures for {', '.join(matched)} are beside ours in ablation_table.md"
+        if matched
+        else "none of them is named like a row of the report (default, teacher_none, "
+        "states_16, ...: bench/report/reference.py), so the published columns are empty too"
+    )
+    return f"{head}, and this table has no such row (rows: {', '.join(names)}); {beside}"
 
 
 def replication_lines(rep: Replication) -> list[str]:
