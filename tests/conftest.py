@@ -2,11 +2,29 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def tensorboard_root(tmp_path_factory):
+    """`train` and `eval` log TensorBoard events under runs/tensorboard/ of the current
+    directory unless told otherwise; the tests run from the repository root, so their events go
+    to a temporary folder instead (through $ARPS_BENCH_LOGDIR, which child processes inherit).
+    Tests of the default itself unset it."""
+    from bench.tracking import LOGDIR_ENV
+
+    previous = os.environ.get(LOGDIR_ENV)
+    os.environ[LOGDIR_ENV] = str(tmp_path_factory.mktemp("tensorboard"))
+    yield Path(os.environ[LOGDIR_ENV])
+    if previous is None:
+        os.environ.pop(LOGDIR_ENV, None)
+    else:
+        os.environ[LOGDIR_ENV] = previous
 
 
 @pytest.fixture(scope="session")

@@ -318,16 +318,48 @@ def test_an_evaluation_logs_its_success_rates_to_wandb_offline(
     assert run["history"][30]["success/total"] == pytest.approx(0.2)
 
 
-def test_train_writes_its_session_beside_the_checkpoint(tmp_path: Path) -> None:
+def test_train_logs_under_the_one_root_runs_shares(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`train --out runs/ck` as typed, from a project folder: the session is
+    runs/tensorboard/runs/ck (the root `run` logs under too), not inside the checkpoint."""
     from synthetic import write_synthetic_dataset
     from test_train import TINY
 
-    data = write_synthetic_dataset(tmp_path / "data")
+    from bench.tracking import LOGDIR_ENV
+
+    monkeypatch.delenv(LOGDIR_ENV, raising=False)
+    monkeypatch.chdir(tmp_path)
+    write_synthetic_dataset(tmp_path / "data")
     sets = sum((["--set", f"{k}={v}"] for k, v in {**TINY, "steps": 3}.items()), [])
-    out = tmp_path / "ck"
-    assert main(["train", "--data", str(data), "--out", str(out), "--no-progress", *sets]) == 0
-    hparams = session_hparams(out / "tensorboard")
+    assert main(["train", "--data", "data", "--out", "runs/ck", "--no-progress", *sets]) == 0
+    session = tmp_path / "runs" / "tensorboard" / "runs" / "ck"
+    hparams = session_hparams(session)
     assert hparams["profile"] == "quick" and hparams["seed"] == 0
     assert hparams["num_state_tokens"] == 8 and hparams["steps"] == 3  # typed, as resolved
-    logged = scalars(out / "tensorboard" / "train")
+    logged = scalars(session / "train")
     assert [step for step, _ in logged["loss/action"]] == [1, 2, 3]
+    assert not (tmp_path / "runs" / "ck" / "tensorboard").exists()
+
+
+def test_sessions_are_named_by_the_folders_path(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--logdir, else $ARPS_BENCH_LOGDIR, else runs/tensorboard; under it the folder's path from
+    the current directory (from the root for a folder elsewhere), then the run's name."""
+    from argparse import Namespace
+
+    from bench.tracking import DEFAULT_LOGDIR, LOGDIR_ENV, session_path
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv(LOGDIR_ENV, raising=False)
+    plain = Namespace(logdir=None)
+    assert DEFAULT_LOGDIR == Path("runs/tensorboard")
+    assert session_path(plain, "results/tour", "expert") == DEFAULT_LOGDIR / "results/tour/expert"
+    assert session_path(plain, tmp_path / "runs" / "ck") == DEFAULT_LOGDIR / "runs/ck"
+    elsewhere = tmp_path.parent / "ckpt" / "s0"
+    assert session_path(plain, elsewhere) == DEFAULT_LOGDIR / elsewhere.relative_to("/")
+    assert session_path(plain, ".") == DEFAULT_LOGDIR / tmp_path.name
+    monkeypatch.setenv(LOGDIR_ENV, "/shared/tb")
+    assert session_path(plain, "results") == Path("/shared/tb/results")
+    assert session_path(Namespace(logdir=Path("tb")), "results", "r") == Path("tb/results/r")

@@ -1,11 +1,11 @@
 """The tracking UI, checked for real (slow): a tiny training and a real evaluation of its
-checkpoint write TensorBoard logs, a TensorBoard server on 127.0.0.1 serves them, and its own
-HTTP API returns the logged scalars and the HParams sessions."""
+checkpoint write TensorBoard logs under the one default root, a TensorBoard server on 127.0.0.1
+started on `runs/` serves them, and its own HTTP API returns the logged scalars and the HParams
+sessions."""
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import socket
 import subprocess
@@ -61,35 +61,40 @@ def serve(logdir: Path) -> tuple[subprocess.Popen, str]:
     raise AssertionError("TensorBoard did not answer within 90 s")
 
 
-def test_tensorboard_serves_a_training_and_its_evaluation(tmp_path: Path) -> None:
+def test_tensorboard_serves_a_training_and_its_evaluation(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`train --out runs/tiny_s0`, then `eval --results results` of it, from a project folder,
+    with the default TensorBoard root: `tensorboard --logdir runs/`, as the README says, serves
+    both."""
+    from bench.tracking import LOGDIR_ENV
+
+    monkeypatch.delenv(LOGDIR_ENV, raising=False)
+    monkeypatch.chdir(tmp_path)
     data = write_synthetic_dataset(tmp_path / "data", episodes=3, steps=40, size=64)
     checkpoint = tmp_path / "runs" / "tiny_s0"
     sets = [f"{k}={v}" for k, v in {**TINY, "steps": 30, "log_every": 3}.items()]
-    train = ["train", "--data", str(data), "--out", str(checkpoint), "--no-progress"]
+    train = ["train", "--data", str(data), "--out", "runs/tiny_s0", "--no-progress"]
     assert main([*train, *sum((["--set", s] for s in sets), [])]) == 0
     results = tmp_path / "results"
-    evaluate = ["eval", str(QUICK), "--policy", str(checkpoint), "--task", "PushCube-v1",
-                "--category", "in_domain", "--category", "light", "--results", str(results),
-                "--name", "tiny_s0", "--no-progress"]  # fmt: skip
+    evaluate = ["eval", str(QUICK), "--policy", "runs/tiny_s0", "--task", "PushCube-v1",
+                "--category", "in_domain", "--category", "light", "--results", "results",
+                "--no-progress"]  # fmt: skip
     assert main(evaluate) in (0, 3)
-    logdir = tmp_path / "logs"
-    logdir.mkdir()
-    os.symlink(checkpoint / "tensorboard", logdir / "tiny_s0")
-    os.symlink(results / "tensorboard" / "tiny_s0", logdir / "tiny_s0-eval")
-    proc, url = serve(logdir)
+    train_run, eval_run = "tensorboard/runs/tiny_s0/train", "tensorboard/results/tiny_s0/eval"
+    proc, url = serve(tmp_path / "runs")
     try:
-        tags = _wait_for_tags(url, "tiny_s0/train", "loss/action")
+        tags = _wait_for_tags(url, train_run, "loss/action")
         assert {"loss/action", "loss/video", "train/lr", "train/samples_per_s"} <= set(tags)
-        points = get(f"{url}/data/plugin/scalars/scalars?run=tiny_s0/train&tag=loss/action")
+        points = get(f"{url}/data/plugin/scalars/scalars?run={train_run}&tag=loss/action")
         lines = [json.loads(x) for x in (checkpoint / "metrics.jsonl").read_text().splitlines()]
         assert [p[1] for p in points] == [row["step"] for row in lines] == list(range(3, 31, 3))
         for (_, _, value), row in zip(points, lines, strict=True):
             assert value == pytest.approx(row["action"], rel=1e-5, abs=1e-6)
-        eval_tags = _wait_for_tags(url, "tiny_s0-eval/eval", "success/in_domain")
+        eval_tags = _wait_for_tags(url, eval_run, "success/in_domain")
         assert {"success/in_domain", "success/total", "success/light"} <= set(eval_tags)
         info = json.loads(next((results / "eval").glob("*/eval_info.json")).read_text())
-        (point,) = get(f"{url}/data/plugin/scalars/scalars?run=tiny_s0-eval/eval"
-                       "&tag=success/in_domain")  # fmt: skip
+        (point,) = get(f"{url}/data/plugin/scalars/scalars?run={eval_run}&tag=success/in_domain")
         assert point[1] == 30
         assert point[2] == pytest.approx(info["overall"]["in_domain"]["success_rate"])
         groups = get(f"{url}/data/plugin/hparams/session_groups",
@@ -97,7 +102,7 @@ def test_tensorboard_serves_a_training_and_its_evaluation(tmp_path: Path) -> Non
                       "STATUS_SUCCESS", "STATUS_FAILURE", "STATUS_RUNNING"],
                       "colParams": [], "startIndex": 0, "sliceSize": 100})  # fmt: skip
         sessions = {s["name"]: s for g in groups["sessionGroups"] for s in g["sessions"]}
-        assert {"tiny_s0", "tiny_s0-eval"} <= set(sessions)
+        assert {"tensorboard/runs/tiny_s0", "tensorboard/results/tiny_s0"} <= set(sessions)
     finally:
         proc.terminate()
         proc.wait(timeout=30)

@@ -10,7 +10,13 @@ from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
 from bench.core.vocabulary import REPLAN
-from bench.tracking import TrackingOptions, WandbSettings, add_tracking_options, wandb_settings
+from bench.tracking import (
+    TrackingOptions,
+    WandbSettings,
+    add_tracking_options,
+    session_path,
+    wandb_settings,
+)
 
 if TYPE_CHECKING:
     from bench.evaluation.evaluate import EvalResult
@@ -91,14 +97,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _log(args: argparse.Namespace, name: str, run_id: str, wandb: WandbSettings | None) -> None:
-    """The run's success per category and level into RESULTS/tensorboard/<name>/eval (and W&B
+    """The run's success per category and level into LOGDIR/<RESULTS>/<name>/eval (and W&B
     with --track); a checkpoint's training steps are the step."""
-    from pathlib import Path
 
     from bench.tracking.evaluation import log_evaluation
 
     hparams = {"run": name, "axis": args.axis, "policy": args.policy, "replan": args.replan}
-    session = Path(args.results) / "tensorboard" / name
+    session = session_path(args, args.results, name)
     options = TrackingOptions(str(session), "eval", f"{name} eval", hparams, wandb,
                               step=_checkpoint_steps(args.policy))  # fmt: skip
     log_evaluation(options, args.results, run_id)

@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="GPUs each teacher, cache and training job requests from Ray (--executor ray; a "
         "fraction such as 0.5 lets jobs share a GPU; default 0)",
     )  # fmt: skip
-    add_tracking_options(p)
+    add_tracking_options(p, logdir=False)  # a grid logs under --work
     add_progress_option(
         p, "no live view of the jobs and their bars: one plain line per job state change, as "
         "when stdout is not a terminal",

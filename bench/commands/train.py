@@ -13,14 +13,12 @@ from bench.tracking import (
     TrackingOptions,
     WandbSettings,
     add_tracking_options,
+    session_path,
     wandb_settings,
 )
 
 if TYPE_CHECKING:
     from bench.training.trainer import TrainConfig
-
-TENSORBOARD_DIR = "tensorboard"
-"""Where `train --out CKPT` writes its TensorBoard session: CKPT/tensorboard/train."""
 
 
 def parse_sets(pairs: list[str]) -> dict[str, str]:
@@ -117,8 +115,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _tracking(
     args: argparse.Namespace, cfg: TrainConfig, wandb: WandbSettings | None
 ) -> TrackingOptions:
-    """TensorBoard in CKPT/tensorboard (and W&B with --track): the `--set` switches, the seed
-    and the profile as hyperparameters."""
+    """TensorBoard in LOGDIR/<CKPT>/train (and W&B with --track): the `--set` switches, the
+    seed and the profile as hyperparameters."""
     from pathlib import Path
 
     out = Path(args.out)
@@ -127,7 +125,7 @@ def _tracking(
     hparams = {"profile": cfg.profile, "seed": cfg.seed}
     hparams |= {name: resolved[name] for name in names if name in resolved}
     return TrackingOptions(
-        session=str(out / TENSORBOARD_DIR), kind="train", name=f"{out.name} train",
+        session=str(session_path(args, out)), kind="train", name=f"{out.name} train",
         hparams=hparams, wandb=wandb,
     )  # fmt: skip
 

@@ -7,10 +7,14 @@ sensitivity probe; an evaluation's success per category and level) and, once, it
 says where and under which names a job logs; it is plain data, so it travels in a grid job's
 parameters to the worker (never in its inputs: tracking changes no job key and no config hash).
 
-Layout on disk (TensorBoard): a *session* directory per trained row and seed (or per evaluated
-run), holding the hyperparameters, with one run directory per job kind inside it, e.g.
-`runs/tensorboard/arps-quick/default/s0/{train,eval}`. TensorBoard's HParams view lists one line
-per session with the last value of every scalar of its `train` and `eval` runs.
+Layout on disk (TensorBoard): everything under one root, `runs/tensorboard/` by default (`run`'s
+is WORK/tensorboard, `train` and `eval` take `--logdir`), so that `tensorboard --logdir runs/`
+shows every job. A *session* directory per trained row and seed (or per checkpoint, or per
+evaluated run) holds the hyperparameters, with one run directory per job kind inside it:
+`arps-quick/default/s0/{train,eval}` for a grid's row and seed, `<CKPT>/train` for `train --out
+CKPT`, `<RESULTS>/<name>/eval` for `eval --results RESULTS` (a folder as its path from the
+current directory). TensorBoard's HParams view lists one line per session with the last value
+of every scalar of its `train` and `eval` runs.
 
 Nothing here draws random numbers or touches a model: logging leaves a training bit-identical.
 The TensorBoard and W&B modules import their libraries when a tracker is opened.
@@ -23,6 +27,7 @@ how a job logs never reruns it.
 from __future__ import annotations
 
 import argparse
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -56,14 +61,29 @@ def open_tracker(
     return Trackers(trackers)
 
 
-def add_tracking_options(parser: argparse.ArgumentParser) -> None:
-    """`--track` and the W&B run's project, entity and group (ManiSkill baselines' names)."""
+DEFAULT_LOGDIR = Path("runs") / "tensorboard"
+"""Where `train` and `eval` write their TensorBoard sessions unless `--logdir` or LOGDIR_ENV say
+otherwise: in `run`'s default work folder, beside the grids' sessions."""
+LOGDIR_ENV = "ARPS_BENCH_LOGDIR"
+"""The environment variable that moves the default TensorBoard root of `train` and `eval`."""
+
+
+def add_tracking_options(parser: argparse.ArgumentParser, logdir: bool = True) -> None:
+    """`--logdir` (with `logdir`), `--track` and the W&B run's project, entity and group
+    (ManiSkill baselines' names)."""
     group = parser.add_argument_group(
         "experiment tracking",
         "TensorBoard event files are always written; --track also logs to Weights & Biases "
         "(optional extra: " + WANDB_INSTALL + "; WANDB_MODE=offline logs without a network, "
         "`wandb sync` uploads later)",
     )
+    if logdir:
+        group.add_argument(
+            "--logdir", type=Path, default=None, metavar="DIR",
+            help=f"TensorBoard root: sessions go to DIR/<the checkpoint's or results folder's "
+            f"path> (default ${LOGDIR_ENV} or {DEFAULT_LOGDIR}/, where `run` logs too: "
+            "`tensorboard --logdir runs/` shows every job)",
+        )  # fmt: skip
     group.add_argument("--track", action="store_true", help="also log to Weights & Biases")
     group.add_argument(
         "--wandb-project-name", default=DEFAULT_PROJECT, metavar="NAME",
@@ -73,6 +93,21 @@ def add_tracking_options(parser: argparse.ArgumentParser) -> None:
                        help="W&B entity: user or team (default: the logged-in user)")  # fmt: skip
     group.add_argument("--wandb-group", default=None, metavar="NAME",
                        help="W&B group (default: the grid for `run`, none otherwise)")  # fmt: skip
+
+
+def session_path(args: argparse.Namespace, folder: str | os.PathLike[str], *names: str) -> Path:
+    """A `train` or `eval` command's TensorBoard session: under its root (`--logdir`, else
+    $ARPS_BENCH_LOGDIR, else runs/tensorboard), the path of the folder it describes (the
+    checkpoint, the results folder) from the current directory where the folder lies below it,
+    else from the file system's root; then `names`. Folders of one name in different places so
+    get different sessions."""
+    root = args.logdir or os.environ.get(LOGDIR_ENV) or DEFAULT_LOGDIR
+    absolute = Path(os.path.abspath(folder))
+    try:
+        relative = absolute.relative_to(Path.cwd())
+    except ValueError:
+        relative = absolute.relative_to(absolute.anchor)
+    return Path(root, relative if relative.parts else absolute.name, *names)
 
 
 def wandb_settings(args: argparse.Namespace, group: str | None = None) -> WandbSettings | None:
@@ -94,7 +129,9 @@ def wandb_settings(args: argparse.Namespace, group: str | None = None) -> WandbS
 
 
 __all__ = [
+    "DEFAULT_LOGDIR",
     "DEFAULT_PROJECT",
+    "LOGDIR_ENV",
     "Tracker",
     "Trackers",
     "TrackingOptions",
@@ -104,5 +141,6 @@ __all__ = [
     "hparam_value",
     "open_tracker",
     "require_wandb",
+    "session_path",
     "wandb_settings",
 ]
