@@ -1,8 +1,10 @@
 """The README is a short guide whose tour runs as written and whose links resolve.
 
-The fast checks: its length, its links, the headline markers, the policy snippet, and `list`,
-`show` and `--help` of every command of the tour. The whole tour (render, eval, inspect, table on
-suites/quick.yaml in a temporary directory) takes minutes on a CPU, so it is marked slow.
+The fast checks: its length, its links, the headline markers, the policy snippet, that the tour
+starts by activating the environment `make setup` builds, and `list`, `show` and `--help` of
+every command of the tour. The whole tour, its block run by bash exactly as written (the
+activation line first, then render, eval, inspect, table on suites/quick.yaml) in a temporary
+directory laid out as a clone after `make setup`, takes minutes on a CPU, so it is marked slow.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -34,14 +37,20 @@ def _block_after(marker: str, lang: str) -> str:
     return match.group(1)
 
 
+ACTIVATE = "source .venv/bin/activate"
+
+
 def _tour() -> list[list[str]]:
+    """The tour's `perturbation-suite` commands, after its activation line."""
+    lines = [line.split(" #", 1)[0].strip() for line in _block_after("<!-- tour -->", "bash")
+             .splitlines()]  # fmt: skip
+    lines = [line for line in lines if line]
+    assert lines[0] == ACTIVATE, f"the tour starts with {lines[0]!r}, not {ACTIVATE!r}"
     commands = []
-    for line in _block_after("<!-- tour -->", "bash").splitlines():
-        line = line.split(" #", 1)[0].strip()
-        if line:
-            argv = shlex.split(line)
-            assert argv[0] == "perturbation-suite", line
-            commands.append(argv)
+    for line in lines[1:]:
+        argv = shlex.split(line)
+        assert argv[0] == "perturbation-suite", line
+        commands.append(argv)
     assert commands
     return commands
 
@@ -139,11 +148,42 @@ def test_tour_commands_exist_and_quick_ones_run(workdir: Path) -> None:
         assert "PickCube-v1" in out, shlex.join(argv)
 
 
+def test_the_tour_activates_what_make_setup_builds() -> None:
+    """`make setup` makes `.venv` with the CLI in it; the README says to activate it before the
+    first command, in the set-up block and on the tour's first line."""
+    makefile = (ROOT / "Makefile").read_text()
+    assert re.search(r"^VENV\s*:?=\s*\.venv\s*$", makefile, re.M)
+    assert re.search(r"^setup:.*\$\(STAMP\)", makefile, re.M)
+    assert "pip install -q -e '.[dev]'" in makefile  # installs the perturbation-suite script
+    setup = re.search(r"## Set up\s*```bash\n(.*?)```", _text(), re.S)
+    assert setup and ACTIVATE in setup.group(1)
+    _tour()
+
+
+def _without_the_cli(path: str) -> str:
+    """PATH less the directory that holds this interpreter's `perturbation-suite`, so that only
+    the tour's own activation line can put it there."""
+    return os.pathsep.join(d for d in path.split(os.pathsep) if d and Path(d) != CLI.parent)
+
+
 @pytest.mark.slow
-def test_tour_runs_as_written(workdir: Path) -> None:
-    """Every command of the tour, in order, in a temporary directory; then what each writes."""
-    for argv in _tour():
-        _run(argv, workdir, timeout=600)
+def test_tour_runs_as_written(workdir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tour's block, exactly as written, through bash in a directory laid out as a clone
+    after `make setup` (suites/ and the `.venv` this test runs in), with no CLI on PATH until
+    the block activates the environment and the default TensorBoard root; then what each
+    command writes."""
+    from bench.tracking import LOGDIR_ENV
+
+    (workdir / ".venv").symlink_to(Path(sys.prefix), target_is_directory=True)
+    assert (workdir / ".venv" / "bin" / "activate").is_file(), sys.prefix
+    path = _without_the_cli(os.environ.get("PATH", ""))
+    assert shutil.which("perturbation-suite", path=path) is None
+    env = {k: v for k, v in os.environ.items() if k not in (LOGDIR_ENV, "VIRTUAL_ENV")}
+    script = workdir / "tour.sh"
+    script.write_text("set -euo pipefail\n" + _block_after("<!-- tour -->", "bash"))
+    done = subprocess.run(["bash", str(script)], cwd=workdir, env=env | {"PATH": path},
+                          capture_output=True, text=True, timeout=1800)  # fmt: skip
+    assert done.returncode == 0, f"the tour exited {done.returncode}:\n{done.stderr[-3000:]}"
     tour = workdir / "results" / "tour"
     assert (tour / "camera.png").stat().st_size > 0
     assert (tour / "store.sqlite").exists()
@@ -154,3 +194,8 @@ def test_tour_runs_as_written(workdir: Path) -> None:
         assert (tour / name).stat().st_size > 0
     table = (tour / "ablation_table.md").read_text(encoding="utf-8")
     assert "expert" in table and "random" in table
+    events = workdir / "runs" / "tensorboard" / "results" / "tour"  # where the README says
+    assert {p.parent.parent.name for p in events.glob("*/eval/events.out.tfevents.*")} == {
+        "expert",
+        "random",
+    }
