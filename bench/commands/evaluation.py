@@ -99,7 +99,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _log(args: argparse.Namespace, name: str, run_id: str, wandb: WandbSettings | None) -> None:
     """The run's success per category and level into LOGDIR/<RESULTS>/<name>/eval (and W&B
     with --track); a checkpoint's training steps are the step."""
-
     from bench.tracking.evaluation import log_evaluation
 
     hparams = {"run": name, "axis": args.axis, "policy": args.policy, "replan": args.replan}
