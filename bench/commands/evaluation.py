@@ -10,7 +10,13 @@ from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
 from bench.core.vocabulary import REPLAN
-from bench.tracking import TrackingOptions, WandbSettings, add_tracking_options, wandb_settings
+from bench.tracking import (
+    TrackingOptions,
+    WandbSettings,
+    add_tracking_options,
+    session_path,
+    wandb_settings,
+)
 
 if TYPE_CHECKING:
     from bench.evaluation.evaluate import EvalResult
@@ -91,14 +97,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _log(args: argparse.Namespace, name: str, run_id: str, wandb: WandbSettings | None) -> None:
-    """The run's success per category and level into RESULTS/tensorboard/<name>/eval (and W&B
+    """The run's success per category and level into LOGDIR/<RESULTS>/<name>/eval (and W&B
     with --track); a checkpoint's training steps are the step."""
-    from pathlib import Path
-
     from bench.tracking.evaluation import log_evaluation
 
     hparams = {"run": name, "axis": args.axis, "policy": args.policy, "replan": args.replan}
-    session = Path(args.results) / "tensorboard" / name
+    session = session_path(args, args.results, name)
     options = TrackingOptions(str(session), "eval", f"{name} eval", hparams, wandb,
                               step=_checkpoint_steps(args.policy))  # fmt: skip
     log_evaluation(options, args.results, run_id)
@@ -117,6 +121,8 @@ def _checkpoint_steps(policy: str) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    # --track without wandb or without a login is refused first, before the simulator loads.
+    wandb = wandb_settings(args)
     from bench.evaluation.evaluate import evaluate_run
     from bench.policies.specs import default_run_name
     from bench.store import Store
@@ -124,7 +130,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.connect_timeout is not None and not args.connect_timeout >= 0:
         raise UserError(f"--connect-timeout: expected seconds >= 0, got {args.connect_timeout}")
     name = args.name or default_run_name(args.policy)
-    wandb = wandb_settings(args)  # refused before anything runs when wandb is missing
     # An explicit name enters the run config, hence the run id: `--name` starts a new run. The
     # default name does not, so runs evaluated without one keep their ids.
     config = {"axis": args.axis, **({"name": args.name} if args.name else {})}

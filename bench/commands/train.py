@@ -9,13 +9,16 @@ from typing import TYPE_CHECKING
 from bench.commands import DeferredEpilogFormatter, add_progress_option, progress
 from bench.core.devices import add_device_option
 from bench.core.errors import UserError
-from bench.tracking import TrackingOptions, add_tracking_options, wandb_settings
+from bench.tracking import (
+    TrackingOptions,
+    WandbSettings,
+    add_tracking_options,
+    session_path,
+    wandb_settings,
+)
 
 if TYPE_CHECKING:
     from bench.training.trainer import TrainConfig
-
-TENSORBOARD_DIR = "tensorboard"
-"""Where `train --out CKPT` writes its TensorBoard session: CKPT/tensorboard/train."""
 
 
 def parse_sets(pairs: list[str]) -> dict[str, str]:
@@ -95,10 +98,12 @@ def _config(args: argparse.Namespace) -> TrainConfig:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    wandb = wandb_settings(args)  # --track without wandb or a login: refused before torch loads
     from bench.training.trainer import train
 
     cfg = _config(args)
-    out = train(cfg, args.data, args.out, progress=progress(args), tracking=_tracking(args, cfg))
+    tracking = _tracking(args, cfg, wandb)
+    out = train(cfg, args.data, args.out, progress=progress(args), tracking=tracking)
     done = json.loads((out / "DONE").read_text())
     rate = done.get("samples_per_s")
     speed = f", {rate} samples/s" if rate else " (already finished)"
@@ -107,9 +112,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _tracking(args: argparse.Namespace, cfg: TrainConfig) -> TrackingOptions:
-    """TensorBoard in CKPT/tensorboard (and W&B with --track): the `--set` switches, the seed
-    and the profile as hyperparameters."""
+def _tracking(
+    args: argparse.Namespace, cfg: TrainConfig, wandb: WandbSettings | None
+) -> TrackingOptions:
+    """TensorBoard in LOGDIR/<CKPT>/train (and W&B with --track): the `--set` switches, the
+    seed and the profile as hyperparameters."""
     from pathlib import Path
 
     out = Path(args.out)
@@ -118,8 +125,8 @@ def _tracking(args: argparse.Namespace, cfg: TrainConfig) -> TrackingOptions:
     hparams = {"profile": cfg.profile, "seed": cfg.seed}
     hparams |= {name: resolved[name] for name in names if name in resolved}
     return TrackingOptions(
-        session=str(out / TENSORBOARD_DIR), kind="train", name=f"{out.name} train",
-        hparams=hparams, wandb=wandb_settings(args),
+        session=str(session_path(args, out)), kind="train", name=f"{out.name} train",
+        hparams=hparams, wandb=wandb,
     )  # fmt: skip
 
 
