@@ -4,6 +4,12 @@ per seed would buy.
 
     python scripts/variance_components.py results/arps-ablations-quick [more folders]
         [--train-min 10] [--eval-min-per-episode 0.0053] [--min-seeds 3]
+    python scripts/variance_components.py --reevaluated STORE_DIR
+
+`--reevaluated` reads a store of checkpoints evaluated again on more variants per level with
+`eval --name ROW_s<seed> --no-clean-arm` (one run per training seed): it prints the components
+over all their perturbed variants and over the first five per level (the variants of a suite
+with `variants_per_level: 5`, whose ids and seeds the larger suite repeats).
 
 Every seed of a row is evaluated on the same episodes (variant, arm, episode seed), so a row's
 outcomes form a seeds x episodes matrix Y. A two-way random-effects model without replication,
@@ -107,15 +113,44 @@ def design_table(var_a: float, var_r: float, train_min: float, eval_min: float) 
     return out.round(3)
 
 
+def reevaluated(folder: Path) -> int:
+    """The components of checkpoints evaluated again on more variants (runs named ROW_s<seed>),
+    over every perturbed variant and over the first five per level."""
+    store = Store(folder, create=False)
+    try:
+        runs = store.runs_df()
+        episodes = store.episodes_df(list(runs["run_id"]))
+    finally:
+        store.close()
+    episodes = episodes.merge(runs[["run_id", "name"]], on="run_id")
+    episodes = episodes[(episodes["arm"] == "perturbed") & (episodes["category"] != "in_domain")
+                        & episodes["error"].isna()]
+    index = episodes["variant_id"].str.rsplit("/", n=1).str[-1].astype(int)
+    for label, part in (("every variant", episodes), ("first 5 per level", episodes[index < 5])):
+        wide = part.pivot_table(index="name", columns=["variant_id", "seed"], values="success",
+                                aggfunc="first").astype(float).dropna(axis=1)  # fmt: skip
+        c = components(wide.to_numpy())
+        rates = ", ".join(f"{n} {100 * r:.1f}" for n, r in wide.mean(axis=1).items())
+        print(f"{label}: {c['seeds']} checkpoints x {c['episodes']} episodes; Total per "
+              f"checkpoint {rates}; SD seeds {100 * np.sqrt(c['s2']):.2f}, evaluation "
+              f"{100 * np.sqrt(c['evaluation']):.2f}, training variance "
+              f"{1e4 * c['training']:+.2f} pp^2, binomial {100 * np.sqrt(c['binomial']):.2f}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("folders", nargs="*", type=Path)
+    parser.add_argument("--reevaluated", type=Path, metavar="STORE_DIR",
+                        help="a store of checkpoints evaluated again on more variants per level")
     parser.add_argument("--min-seeds", type=int, default=3)
     parser.add_argument("--train-min", type=float, default=10.0,
                         help="CPU minutes of one training (default 10)")
     parser.add_argument("--eval-min-per-episode", type=float, default=1.0 / 190,
                         help="CPU minutes of one evaluated episode (default 1 min / 190)")
     args = parser.parse_args(argv)
+    if args.reevaluated:
+        return reevaluated(args.reevaluated)
     lines = []
     for folder in args.folders:
         for (name, measure), y in outcome_matrices(folder, args.min_seeds).items():
