@@ -1,11 +1,12 @@
 """The results store: one SQLite database in WAL mode at `<results>/store.sqlite`.
 
 Two tables (docs/interfaces.md): `runs` (one row per evaluated configuration on one suite) and
-`episodes` (one row per rollout, keyed by run, variant and arm). Writers are rollout workers in
-several processes at once, any of which may be killed at any moment, so every write is one short
-`BEGIN IMMEDIATE` transaction with a busy timeout and retries, and every insert is an upsert on
-the primary key: a rerun replaces its earlier row and never duplicates it. A row is durable once
-`record_episode` returns (WAL with synchronous=FULL).
+`episodes` (one row per rollout, keyed by run, variant and arm); and since schema version 2 the
+host classes each run was trained and evaluated on (`hosts`, `run_hosts`: bench/store_hosts.py).
+Writers are rollout workers in several processes at once, any of which may be killed at any
+moment, so every write is one short `BEGIN IMMEDIATE` transaction with a busy timeout and
+retries, and every insert is an upsert on the primary key: a rerun replaces its earlier row and
+never duplicates it. A row is durable once `record_episode` returns (WAL with synchronous=FULL).
 
 Conventions the report relies on:
 - `success` is NULL exactly when `error` is set: an error is never a success nor a failure.
@@ -29,6 +30,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from bench import store_hosts
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_json, canonical_json
 from bench.core.versions import checkout_version
@@ -40,7 +42,8 @@ if TYPE_CHECKING:
     import pandas as pd
 
 DB_NAME = "store.sqlite"
-SCHEMA_VERSION = 1  # PRAGMA user_version of a store this code writes
+SCHEMA_VERSION = 2  # PRAGMA user_version of a store this code writes (2: host classes)
+READABLE_VERSIONS = (1, 2)  # read as they are; a write that adds a run upgrades a 1
 ARMS = ("perturbed", "clean")
 RUN_STATUSES = ("created", "running", "done", "failed", "interrupted")
 
@@ -247,8 +250,11 @@ class Store:
     def _init_schema(self) -> None:
         try:
             self._set_wal()
-            # Only a new or older store needs the write lock that creating tables takes.
-            if self._conn().execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
+            # Only a new store needs the write lock that creating tables takes; an older one is
+            # read as it is and upgraded by the first write that needs it (`ensure_run`), so a
+            # reader never changes a published file.
+            version = self._conn().execute("PRAGMA user_version").fetchone()[0]
+            if version not in READABLE_VERSIONS:
                 self._with_retry(self._create_tables)
         except sqlite3.DatabaseError as err:
             raise UserError(f"{self.path} is not a readable results store: {err}") from err
@@ -278,6 +284,7 @@ class Store:
         # One statement at a time: executescript would commit the surrounding transaction.
         for statement in filter(str.strip, _SCHEMA.split(";")):
             conn.execute(statement)
+        store_hosts.create(conn, now_iso())  # a version-1 store's runs become `unknown`
         conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     # -- runs ---------------------------------------------------------------------------------
@@ -290,11 +297,14 @@ class Store:
         suite_path: str | os.PathLike[str] | None,
         suite_hash: str,
         code_version: str | None = None,
+        hosts: dict[str, store_hosts.HostSpec] | None = None,
     ) -> str:
         """Creates the run of (config, suite) or finds it again; returns its run_id.
 
         The run id depends only on the config hash and the suite hash. Finding an existing run
-        refreshes its name, policy and updated_at; its status and episodes are kept.
+        refreshes its name, policy and updated_at; its status and episodes are kept. `hosts`
+        (`{"train": ..., "eval": ...}`, bench/store_hosts.py) adds the host classes this
+        sitting trained and evaluates on; a class the run already has is not added twice.
         """
         if not name:
             raise UserError("run name must be a non-empty string")
@@ -318,14 +328,18 @@ class Store:
             stamp,
             "created",
         )
-        self._with_retry(
-            lambda c: c.execute(
+
+        def upsert(c: sqlite3.Connection) -> None:
+            self._create_tables(c)  # a version-1 store is upgraded by its first new run
+            c.execute(
                 "INSERT INTO runs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
                 "ON CONFLICT (run_id) DO UPDATE SET name = excluded.name, "
                 "policy = excluded.policy, updated_at = excluded.updated_at",
                 row,
             )
-        )
+            store_hosts.record(c, run_id, hosts or {}, stamp)
+
+        self._with_retry(upsert)
         return run_id
 
     def set_status(self, run_id: str, status: str) -> None:
@@ -351,7 +365,16 @@ class Store:
             raise UserError(f"{self.path}: no run with run_id {run_id!r}")
         info = dict(zip([d[0] for d in cur.description], row, strict=True))
         info["config"] = json.loads(info["config_json"])
+        roles, classes = store_hosts.read(self._conn())
+        info["hosts"] = {
+            role: [classes.get(h, h) for h in store_hosts.role_hosts(roles, run_id, role)]
+            for role in store_hosts.ROLES
+        }
         return info
+
+    def run_hosts(self) -> tuple[dict[str, dict[str, list[str]]], dict[str, Any]]:
+        """(run_id -> role -> host ids, host id -> class) of every run (bench/store_hosts.py)."""
+        return store_hosts.read(self._conn())
 
     # -- episodes -----------------------------------------------------------------------------
 

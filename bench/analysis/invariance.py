@@ -61,7 +61,7 @@ from bench.core.errors import UserError
 from bench.core.vocabulary import APPEARANCE_CATEGORIES
 from bench.policies.checkpoint import CheckpointPolicy
 from bench.policies.expert import ExpertPolicy
-from bench.policies.specs import policy_identity
+from bench.policies.specs import legacy_checkpoint_identity, policy_identity
 from bench.sim.env import EnvPool, SuiteEnv
 from bench.sim.perturb.noise import corrupt
 from bench.store import DB_NAME, Store
@@ -305,7 +305,7 @@ def stored_episodes(
         return None, f"no results store ({results}): success change not available"
     store = Store(results, create=False)
     runs = store.runs_df()
-    identity = policy_identity(str(path))
+    identities = {policy_identity(str(path)), legacy_checkpoint_identity(Path(path))}
 
     def same(run: pd.Series) -> bool:
         recorded = json.loads(run["config_json"]).get("policy")
@@ -313,7 +313,7 @@ def stored_episodes(
             same_path = Path(run["policy"]).resolve() == Path(path).resolve()
         except (OSError, ValueError):
             same_path = False
-        return same_path or recorded == identity
+        return same_path or recorded in identities
 
     matched = (
         runs[(runs["suite_hash"] == suite.raw_hash) & runs.apply(same, axis=1)]

@@ -22,6 +22,7 @@ from typing import Any
 
 from bench.core.devices import resolve_device
 from bench.core.errors import UserError, choices_hint
+from bench.core.host import host_class
 from bench.core.vocabulary import CATEGORIES, IN_DOMAIN, REPLAN, SCENE_CATEGORIES
 from bench.evaluation.recorder import Recorder, StoreRecorder
 from bench.policies.protocol import Policy
@@ -30,6 +31,7 @@ from bench.policies.specs import (
     load_policy,
     policy_identity,
     prepare_policy,
+    training_hosts,
 )
 from bench.sim.rollout import EpisodeOutcome, run_episode
 from bench.store import EpisodeRecord
@@ -205,10 +207,12 @@ def evaluate_run(
         "clean_arm": clean_arm,
     }
     start = (name, run_config, policy_spec, str(suite.path), suite.raw_hash)
-    run_id, done = recorder.start_run(*start, include_errors=True)
+    # Where the policy was trained and where its episodes are rolled out (one thread a worker).
+    hosts = {"train": training_hosts(policy_spec), "eval": host_class(threads=1)}
+    run_id, done = recorder.start_run(*start, include_errors=True, hosts=hosts)
     stored = len({(v.id, arm) for v, arm in jobs} & done)
     if retry_errors:  # the stored errors are evaluated again
-        run_id, done = recorder.start_run(*start, include_errors=False)
+        run_id, done = recorder.start_run(*start, include_errors=False, hosts=hosts)
     todo = [(v, arm) for v, arm in jobs if (v.id, arm) not in done]
     try:
         _execute(

@@ -28,11 +28,12 @@ class Recorder(Protocol):
 
     def start_run(
         self, name: str, config: dict[str, Any], policy: str, suite_path: str | None,
-        suite_hash: str, include_errors: bool = True,
+        suite_hash: str, include_errors: bool = True, hosts: dict[str, Any] | None = None,
     ) -> tuple[str, set[EpisodeKey]]:  # fmt: skip
         """Creates the run of (config, suite) or finds it again and marks it running; returns its
         id and the episodes already recorded (those that ended in an error only with
-        `include_errors`), which a resumed evaluation skips."""
+        `include_errors`), which a resumed evaluation skips. `hosts` adds where the policy was
+        trained and where this sitting evaluates (bench/store_hosts.py)."""
         ...
 
     def record(self, run_id: str, records: list[EpisodeRecord]) -> None:
@@ -54,8 +55,10 @@ class StoreRecorder:
     def start_run(
         self, name: str, config: dict[str, Any], policy: str, suite_path: str | None,
         suite_hash: str, include_errors: bool = True, code_version: str | None = None,
+        hosts: dict[str, Any] | None = None,
     ) -> tuple[str, set[EpisodeKey]]:  # fmt: skip
-        run_id = self.store.ensure_run(name, config, policy, suite_path, suite_hash, code_version)
+        run_id = self.store.ensure_run(name, config, policy, suite_path, suite_hash, code_version,
+                                       hosts)  # fmt: skip
         self.store.set_status(run_id, "running")
         return run_id, self.store.recorded_keys(run_id, include_errors=include_errors)
 

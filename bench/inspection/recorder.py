@@ -45,7 +45,12 @@ from bench.core.errors import UserError
 from bench.core.files import atomic_path
 from bench.core.vocabulary import VIEWS
 from bench.policies.protocol import Observation, Policy
-from bench.policies.specs import identity_needs_policy, load_policy, policy_identity
+from bench.policies.specs import (
+    identity_needs_policy,
+    is_identity_of,
+    load_policy,
+    policy_identity,
+)
 from bench.sim.env import EnvPool
 from bench.sim.rollout import EpisodeOutcome, run_episode
 from bench.store import ARMS, Store
@@ -217,8 +222,8 @@ def replay_setup(info: dict[str, Any]) -> tuple[Suite, Policy, int]:
     # server's, its metadata), so it is built first; a checkpoint is loaded only once its files
     # are known to be the evaluated ones.
     policy = load_policy(spec, suite) if identity_needs_policy(spec) else None
-    identity = policy_identity(spec, policy)
-    if config.get("policy") not in (None, identity):
+    if not is_identity_of(config.get("policy"), spec, policy):
+        identity = policy_identity(spec, policy)
         raise UserError(
             f"{where}: policy {spec!r} is now {identity}, the run evaluated "
             f"{config['policy']}; its episodes cannot be replayed with it"

@@ -30,6 +30,7 @@ from urllib.parse import parse_qsl, urlencode
 import numpy as np
 
 from bench.core.errors import UserError
+from bench.core.files import canonical_json
 from bench.policies.protocol import Observation, Policy, factory_arguments
 from bench.policies.remote import connected, open_remote, parse_remote_spec
 
@@ -146,7 +147,8 @@ def _check_checkpoint(spec: str) -> None:
 def policy_identity(spec: str, policy: object | None = None) -> str:
     """What makes two policies the same, stored in the run config (so it enters the run id).
 
-    The name for built-in policies, a hash of the files of a checkpoint, and for an import spec
+    The name for built-in policies, for a checkpoint a hash of its weights and model config
+    (`checkpoint_identity`: never its path), and for an import spec
     `import:` + the module and factory with the query sorted, `@` + the hash of the policy's
     source (`source_hash`), then `#` + the object's `weights_hash` where it has one; for a
     policy server its address without options, followed by `#` + what its metadata says it
@@ -170,13 +172,68 @@ def policy_identity(spec: str, policy: object | None = None) -> str:
             + (f"@{source}" if source else "")
             + (f"#{digest}" if digest else "")
         )
-    path = Path(spec)
+    return checkpoint_identity(Path(spec))
+
+
+# What of a checkpoint's config.json decides what its policy does; the rest (the training
+# config, the data folder's path, the device, timings) says how it was made.
+IDENTITY_FIELDS = ("format", "model", "normalization", "image_size")
+
+
+def checkpoint_identity(path: Path) -> str:
+    """`checkpoint:` + a hash of the model config and normalisation that config.json gives and
+    of the weights' tensors (bench.core.digests): the same weights in another folder, or moved,
+    are the same policy; nothing in it is a path. (Runs stored before this rule hashed
+    config.json's bytes, which held the data folder's path; their stored identities stay as
+    they are.)"""
+    from bench.core.digests import checkpoint_digest, combined
+
+    try:
+        config = json.loads((path / "config.json").read_text())
+    except (OSError, ValueError) as err:
+        raise UserError(f"{path / 'config.json'}: not a readable checkpoint ({err})") from None
+    described = canonical_json({k: config.get(k) for k in IDENTITY_FIELDS})
+    parts = {"config": hashlib.sha256(described.encode()).hexdigest(),
+             "weights": checkpoint_digest(path) or "no weights"}  # fmt: skip
+    return f"checkpoint:{combined(parts)}"
+
+
+def legacy_checkpoint_identity(path: Path) -> str:
+    """The identity runs stored before `checkpoint_identity`: a hash of config.json's and
+    model.safetensors' bytes (config.json names the data folder's absolute path, so it changes
+    when a checkpoint is trained in or copied to another folder)."""
     h = hashlib.sha256()
     for name in ("config.json", "model.safetensors"):
         f = path / name
         if f.is_file():
             h.update(f.read_bytes())
     return f"checkpoint:{h.hexdigest()[:16]}"
+
+
+def is_identity_of(stored: str | None, spec: str, policy: object | None = None) -> bool:
+    """Whether a run's stored policy identity is the policy of `spec` now: its identity, or for
+    a checkpoint also the identity runs stored before identities named no path."""
+    if stored is None or stored == policy_identity(spec, policy):
+        return True
+    if spec in BUILTIN_SPECS or identity_needs_policy(spec):
+        return False
+    return stored == legacy_checkpoint_identity(Path(spec))
+
+
+def training_hosts(spec: str) -> list[Any]:
+    """The host classes that trained the policy of `spec` (bench/training/hosts.py): those a
+    checkpoint records, `[untrained]` for the scripted expert and the random policy, `[unknown]`
+    for anything else (an import spec, a policy server, a checkpoint that records none)."""
+    from bench.core.host import UNKNOWN, UNTRAINED
+
+    if spec in BUILTIN_SPECS:
+        return [UNTRAINED]
+    path = Path(spec)
+    if parse_remote_spec(spec) is None and (path / "config.json").is_file():
+        from bench.training.hosts import training_hosts as recorded
+
+        return list(recorded(path))
+    return [UNKNOWN]
 
 
 def checkpoint_training_seed(spec: str) -> int | None:

@@ -42,6 +42,7 @@ from bench.data.windows import WindowDataset
 from bench.teachers.cache import TeacherCache
 from bench.tracking import training as tracked
 from bench.training.augment import color_jitter, random_shift
+from bench.training.hosts import host_summary, note_sitting
 from bench.training.precision import OP_CLASSES, PRECISIONS, PrecisionPlan, plan_precision
 from bench.training.profiles import TRAIN_FIELDS, load_profile
 from models.config import ModelConfigError, PolicyConfig
@@ -358,6 +359,7 @@ def fit(
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_config(out_dir, cfg, trainer, normalization, data_info or {})
     start = trainer.resume(out_dir / "train_state.safetensors")
+    note_sitting(out_dir, start, cfg.threads)  # host.json: which host class trains which steps
     log = MetricsLog(out_dir / "metrics.jsonl", keep_through=start)
     tracker = tracked.open_training_tracker(tracking, cfg.to_dict(), start)
     bar = _progress_bar(cfg.steps, start, progress)
@@ -403,6 +405,7 @@ def fit(
         "wall_s": round(wall, 3),
         "samples_per_s": round(trained * cfg.batch_size / wall, 2) if trained else None,
         "device": device_label(trainer.device),
+        "host": host_summary(out_dir),
         "final": log.last,
     }
     atomic_write_json(out_dir / "DONE", summary, indent=2)
