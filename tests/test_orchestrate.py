@@ -230,7 +230,8 @@ def test_a_stopped_training_resumes_before_fresh_ones_of_lower_seeds(tmp_path: P
     slot, the partial seed-1 training resumes before the new row's seed 0 starts."""
     grid = write_grid(tmp_path, GRID.replace("seeds: [0]", "seeds: [0, 1]"))
     first = backend(tmp_path, fail=("eval/default/s1",))  # so the checkpoint is still needed
-    run(args(tmp_path, grid, only=("default",)), backend=first, out=io.StringIO())
+    # One slot in both runs: the thread count (cores / jobs) is part of a training's host class.
+    run(args(tmp_path, grid, only=("default",), jobs=1), backend=first, out=io.StringIO())
     partial = next((tmp_path / "runs" / "train").glob("default_s1-*"))
     (partial / "DONE").unlink()
     (partial / TRAIN_STATE).write_text("2")  # as if stopped after its step-2 checkpoint

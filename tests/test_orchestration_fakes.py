@@ -89,6 +89,12 @@ class FakeBackend(HarnessBackend):
     """Slots whose worker process dies abruptly (os._exit)."""
     code: dict[str, str] = field(default_factory=dict)
     """Code version per job kind (tests change it to simulate a code edit)."""
+    host: dict[str, Any] | None = None
+    """The host class the plan sees (tests set one to simulate another machine); None: this
+    machine's own (`HarnessBackend.host_class`)."""
+
+    def host_class(self, threads: int) -> dict[str, Any]:
+        return dict(self.host) if self.host is not None else super().host_class(threads)
 
     def _note(self, text: str) -> None:
         fd = os.open(self.log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)

@@ -59,6 +59,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="GPUs each teacher, cache and training job requests from Ray (--executor ray; a "
         "fraction such as 0.5 lets jobs share a GPU; default 0)",
     )  # fmt: skip
+    p.add_argument(
+        "--reuse-other-hosts", action="store_true",
+        help="use finished teacher, cache and training jobs trained on another host class (or "
+        "on no recorded one) where this host class has none, instead of training them again "
+        "here (the default: weights follow the CPU's kernels, docs/orchestration.md)",
+    )  # fmt: skip
     add_tracking_options(p)
     add_progress_option(
         p, "no live view of the jobs and their bars: one plain line per job state change, as "
@@ -77,6 +83,7 @@ def _run(args: argparse.Namespace) -> int:
         jobs=args.jobs, ray_address=args.ray_address, ray_cpus=args.ray_cpus,
         dry_run=args.dry_run, results=args.results, work=args.work, only=only, seeds=seeds,
         device=args.device, gpus_per_train=args.gpus_per_train, wandb=wandb_settings(args),
+        reuse_other_hosts=args.reuse_other_hosts,
     ), out=sys.stdout if progress(args) else cast(TextIO, _NotATerminal(sys.stdout)))  # fmt: skip
     return summary.exit_code
 

@@ -21,7 +21,7 @@ import hashlib
 import json
 import os
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -33,6 +33,11 @@ from bench.tracking.base import TrackingOptions, WandbSettings
 
 KINDS = ("collect", "teacher", "cache", "train", "eval")
 KEY_CHARS = 16  # hex characters of a job key (64 bits)
+# Kinds whose output follows the host's floating-point kernels (teacher and policy training,
+# the teacher's inference into the cache): their key holds the host class, so a cache never
+# crosses host classes (docs/orchestration.md, "Hosts"). Collection and evaluation gave the same
+# episodes on every host measured, and keep keys without it.
+HOST_BOUND = ("teacher", "cache", "train")
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,10 @@ class Job:
     gpus: float = 0.0
     """GPUs the job requests from Ray (`--gpus-per-train` for teacher, cache and training jobs,
     a fraction shares one GPU; 0: none). Not an input: it changes no key."""
+    base_key: str = ""
+    """The key without the host class (HOST_BOUND kinds): the same work on any host. Equal to
+    `key` for kinds whose output does not depend on the host, and to the key a job recorded
+    before host classes were part of keys had."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -91,6 +100,10 @@ class Backend(Protocol):
 
     def resolve_train(self, profile: str, config: dict[str, Any]) -> tuple[dict[str, Any], str]:
         """The fully resolved training configuration of (profile, switches) and its hash."""
+        ...
+
+    def host_class(self, threads: int) -> dict[str, Any]:
+        """This machine's host class for jobs of `threads` threads (bench.core.host)."""
         ...
 
     def probe(self, job: Job) -> Probe:
@@ -161,9 +174,11 @@ class Ledger:
         """Writes the job's record atomically (temporary file, fsync, rename)."""
         self.dir.mkdir(parents=True, exist_ok=True)
         record = {
-            "key": job.key, "kind": job.kind, "slot": job.slot, "label": job.label,
-            "inputs": job.inputs, "deps": list(job.deps), "output": job.output,
-            "result": dict(result), "started_at": started, "finished_at": finished,
+            "key": job.key, "base_key": job.base_key or job.key, "kind": job.kind,
+            "slot": job.slot, "label": job.label, "inputs": job.inputs, "deps": list(job.deps),
+            "output": job.output,
+            "result": dict(result), "host": job.params.get("host_class"),
+            "started_at": started, "finished_at": finished,
             "wall_s": round(finished - started, 3),
         }  # fmt: skip
         text = json.dumps(record, indent=1, sort_keys=True, default=str)
@@ -222,6 +237,10 @@ class JobGraph:
     """(row, seed, eval job key) for every evaluated row and seed."""
     suite: Path | None = None
     profile: str = ""
+    host: dict[str, Any] = field(default_factory=dict)
+    """The host class this run's teacher, cache and training jobs run on (bench.core.host)."""
+    crossings: list[Crossing] = field(default_factory=list)
+    """Finished jobs of another host class this plan found for its host-bound jobs."""
 
     def add(self, job: Job) -> Job:
         """Adds a job unless one with the same key exists (identical work is done once)."""
@@ -233,6 +252,21 @@ class JobGraph:
             for dep in job.deps:
                 out[dep].append(job.key)
         return out
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """A host-bound job with finished output of the same work (`base_key`) from another host
+    class: retrained here (the default) or reused (`--reuse-other-hosts`)."""
+
+    job: Job
+    """The job of this host class."""
+    found: Job
+    """The finished job of the other class (its key, output and ledger record)."""
+    host: str
+    """The other class in words (`unknown` for a job recorded before host classes were)."""
+    reused: bool
+    """Whether the plan uses `found` in place of `job`."""
 
 
 @dataclass
@@ -256,12 +290,15 @@ class PlanSettings:
     """GPUs each teacher, cache and training job requests from Ray."""
     wandb: WandbSettings | None = None
     """Also log the training and evaluation jobs to W&B (`--track`); a parameter, not an input."""
+    reuse_other_hosts: bool = False
+    """Use finished teacher, cache and training jobs of another host class (or of no recorded
+    class) where this host's own are missing, instead of retraining them here."""
 
 
 def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
     """Expands the grid's rows into jobs keyed by their resolved inputs."""
     grid = s.grid
-    graph = JobGraph(suite=s.suite, profile=s.profile)
+    graph = JobGraph(suite=s.suite, profile=s.profile, host=backend.host_class(s.threads))
     suite_hash = backend.suite_hash(s.suite)
     rows = grid.selected_rows(s.profile, s.only)
     collect = (
@@ -277,7 +314,8 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
         if row.teacher != "none" and row.teacher not in caches:
             caches[row.teacher] = _teacher_jobs(s, graph, collect, row.teacher, backend)
         for seed in s.seeds or grid.seeds_for(s.profile):
-            train = graph.add(_train_job(s, row, seed, collect, caches.get(row.teacher), backend))
+            job = _train_job(s, graph, row, seed, collect, caches.get(row.teacher), backend)
+            train = graph.add(settle_host(s, graph, job, backend))
             ev = graph.add(_eval_job(s, row, seed, train, suite_hash, backend))
             graph.evals.append((row, seed, ev.key))
     return graph
@@ -309,26 +347,31 @@ def _teacher_jobs(
               "threads": s.threads, "device": s.device}  # fmt: skip
     if teacher in MINI_TEACHERS:
         inputs = {"data": collect.key, "teacher": teacher, "profile": s.profile,
-                  "code": backend.code_version("teacher")}  # fmt: skip
-        key = job_key("teacher", inputs)
-        graph.add(Job(
+                  "code": backend.code_version("teacher"), "host": graph.host["id"]}  # fmt: skip
+        key, base = host_keys("teacher", inputs)
+        job = graph.add(settle_host(s, graph, Job(
             key=key, kind="teacher", slot=f"teacher/{teacher}", label=f"teacher {teacher}",
-            inputs=inputs, params=common, deps=deps, output=data_dir, ledger_dir=ledger,
-            cpus=s.threads, gpus=s.gpus_per_train,
-        ))  # fmt: skip
-        deps, trained_by = (key,), key
+            inputs=inputs, params={**common, **host_params(graph)}, deps=deps,
+            output=data_dir, ledger_dir=ledger, cpus=s.threads, gpus=s.gpus_per_train,
+            base_key=base,
+        ), backend))  # fmt: skip
+        deps, trained_by = (job.key,), job.key
+    base_teacher = graph.jobs[trained_by].base_key if trained_by else None
     inputs = {"data": collect.key, "teacher": teacher, "teacher_job": trained_by,
-              "profile": s.profile, "code": backend.code_version("cache")}  # fmt: skip
-    return graph.add(Job(
-        key=job_key("cache", inputs), kind="cache", slot=f"cache/{teacher}",
-        label=f"cache {teacher}", inputs=inputs, params=common, deps=deps, output=data_dir,
-        ledger_dir=ledger, cpus=s.threads, gpus=s.gpus_per_train,
-    ))  # fmt: skip
+              "profile": s.profile, "code": backend.code_version("cache"),
+              "host": graph.host["id"]}  # fmt: skip
+    key, base = host_keys("cache", inputs, {"teacher_job": base_teacher})
+    return graph.add(settle_host(s, graph, Job(
+        key=key, kind="cache", slot=f"cache/{teacher}", label=f"cache {teacher}",
+        inputs=inputs, params={**common, **host_params(graph)}, deps=deps, output=data_dir,
+        ledger_dir=ledger, cpus=s.threads, gpus=s.gpus_per_train, base_key=base,
+    ), backend))  # fmt: skip
 
 
 def _train_job(
-    s: PlanSettings, row: Row, seed: int, collect: Job, cache: Job | None, backend: Backend
-) -> Job:
+    s: PlanSettings, graph: JobGraph, row: Row, seed: int, collect: Job, cache: Job | None,
+    backend: Backend,
+) -> Job:  # fmt: skip
     switches = {**row.config, **s.grid.train_overrides(s.profile), "seed": seed}
     try:
         resolved, cfg_hash = backend.resolve_train(s.profile, switches)
@@ -339,8 +382,9 @@ def _train_job(
     inputs = {
         "data": collect.key, "cache": cache.key if cache else None, "profile": s.profile,
         "config": resolved, "config_hash": cfg_hash, "code": backend.code_version("train"),
+        "host": graph.host["id"],
     }  # fmt: skip
-    key = job_key("train", inputs)
+    key, base = host_keys("train", inputs, {"cache": cache.base_key if cache else None})
     out = s.layout.work / "train" / f"{row.name}_s{seed}-{key}"
     deps = (collect.key,) + ((cache.key,) if cache else ())
     return Job(
@@ -348,9 +392,9 @@ def _train_job(
         inputs=inputs, deps=deps, output=str(out), ledger_dir=str(s.layout.work_ledger.dir),
         params={"profile": s.profile, "switches": switches, "data_dir": collect.output,
                 "out_dir": str(out), "config_hash": cfg_hash, "threads": s.threads,
-                "device": s.device,
+                "device": s.device, **host_params(graph),
                 "tracking": tracking(s, row, seed, "train", resolved).to_dict()},
-        cpus=s.threads, gpus=s.gpus_per_train,
+        cpus=s.threads, gpus=s.gpus_per_train, base_key=base,
     )  # fmt: skip
 
 
@@ -385,6 +429,68 @@ def _eval_job(
                                      train.inputs["config"] if train else None).to_dict()},
         cpus=ev.workers,
     )  # fmt: skip
+
+
+def host_params(graph: JobGraph) -> dict[str, Any]:
+    """What a host-bound job carries of its class: the id its runner checks it runs on, and the
+    class its ledger record keeps."""
+    return {"host": graph.host.get("id"), "host_class": graph.host}
+
+
+def host_keys(
+    kind: str, inputs: dict[str, Any], bases: dict[str, str | None] | None = None
+) -> tuple[str, str]:
+    """(key, base key) of a host-bound job: the base key hashes the inputs without `host`, with
+    the dependencies named in `bases` by their own base keys, so it is the same on every host
+    (and the key such a job had before host classes entered keys)."""
+    free = {k: v for k, v in inputs.items() if k != "host"}
+    for name, base in (bases or {}).items():
+        if free.get(name) is not None and base:
+            free[name] = base
+    return job_key(kind, inputs), job_key(kind, free)
+
+
+def settle_host(s: PlanSettings, graph: JobGraph, job: Job, backend: Backend) -> Job:
+    """The job to plan for a host-bound job: itself, unless its output is missing here and a
+    finished job of the same work from another host class (or of no recorded class) exists;
+    that one is noted in `graph.crossings` and used in its place with `reuse_other_hosts`."""
+    if backend.probe(job).state != "missing":
+        return job  # done or part-way on this host class: its own output
+    for record in _same_work(job):
+        found = replace(
+            job, key=record["key"], inputs=record.get("inputs", {}), output=record["output"],
+            params={**job.params, **({"out_dir": record["output"]} if "out_dir" in job.params
+                                     else {})},
+        )  # fmt: skip
+        if backend.probe(found).state == "done":
+            words = _recorded_host(record)
+            graph.crossings.append(Crossing(job, found, words, s.reuse_other_hosts))
+            return found if s.reuse_other_hosts else job
+    return job
+
+
+def _same_work(job: Job) -> list[dict[str, Any]]:
+    """Ledger records of other keys with the job's base key, the most recent first."""
+    ledger = Ledger(job.ledger_dir)
+    found = []
+    for path in sorted(ledger.dir.glob("*.json")) if ledger.dir.is_dir() else []:
+        record = ledger.get(path.stem)
+        if (record and record.get("kind") == job.kind and record.get("key") != job.key
+                and record.get("base_key", record.get("key")) == job.base_key
+                and record.get("output")):  # fmt: skip
+            found.append(record)
+    return sorted(found, key=lambda r: -float(r.get("finished_at") or 0))
+
+
+def _recorded_host(record: dict[str, Any]) -> str:
+    """The host class a ledger record's job ran on, in words."""
+    from bench.core.host import UNKNOWN, host_label
+
+    host_id = record.get("inputs", {}).get("host")
+    cls = record.get("host") or record.get("result", {}).get("host")
+    if isinstance(cls, dict):
+        return f"{host_label(cls)} [{host_id or cls.get('id')}]"
+    return f"[{host_id}]" if host_id else UNKNOWN
 
 
 def tracking(

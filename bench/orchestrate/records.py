@@ -48,13 +48,14 @@ class TaskRecorder:
 
     def start_run(
         self, name: str, config: dict[str, Any], policy: str, suite_path: str | None,
-        suite_hash: str, include_errors: bool = True,
+        suite_hash: str, include_errors: bool = True, hosts: dict[str, Any] | None = None,
     ) -> tuple[str, set[EpisodeKey]]:  # fmt: skip
         from bench.core.versions import checkout_version
 
         run_id = run_id_of(config, suite_hash)  # the driver checks that it finds the same
         args = {"name": name, "config": config, "policy": policy, "suite_path": suite_path,
-                "suite_hash": suite_hash, "code_version": checkout_version()}  # fmt: skip
+                "suite_hash": suite_hash, "code_version": checkout_version(),
+                "hosts": hosts}  # fmt: skip: the task's node's classes, not the driver's
         self.send((RECORD, self.key, ("start_run", run_id, args)))
         stored = self.stored.get(run_id, ())
         done = {(v, a) for v, a, error in stored if include_errors or not error}

@@ -56,6 +56,11 @@ class HarnessBackend:
         libs = ",".join(f"{k}={v}" for k, v in package_versions(LIBRARIES[kind]).items())
         return f"{source_hash(self.root, CODE[kind])}/{libs}"
 
+    def host_class(self, threads: int) -> dict[str, Any]:
+        from bench.core.host import host_class
+
+        return host_class(threads)
+
     def resolve_train(self, profile: str, config: dict[str, Any]) -> tuple[dict[str, Any], str]:
         import bench.training.trainer as train_module
         from bench.training.trainer import resolve_config
@@ -95,12 +100,21 @@ def _probe_collect(job: Job) -> Probe:
 
 
 def _probe_recorded(job: Job) -> Probe:
-    """Teachers and caches: done when the ledger recorded a result whose path still exists."""
+    """Teachers and caches: done when the ledger recorded a result whose path still exists and
+    still holds what the job made. A teacher and its cache live in the dataset's folder, which
+    every host class shares: a job of another class (or profile) that trained the teacher again
+    replaced them, and the recorded stamp (bench.repro.artifacts.stamp) then no longer fits."""
+    from bench.repro.artifacts import stamp
+
     record = Ledger(job.ledger_dir).get(job.key)
-    path = (record or {}).get("result", {}).get("path")
-    if path and Path(path).exists():
-        return Probe("done", path)
-    return Probe("missing")
+    result = (record or {}).get("result", {})
+    path = result.get("path")
+    if not (path and Path(path).exists()):
+        return Probe("missing")
+    recorded = result.get("stamp")
+    if recorded is not None and recorded != stamp(job.kind, job.params):
+        return Probe("missing", f"{path} holds another {job.kind} since (overwritten)")
+    return Probe("done", path)
 
 
 def _probe_train(job: Job) -> Probe:
@@ -149,36 +163,64 @@ def _probe_eval(job: Job) -> Probe:
 
 def _run_collect(p: dict[str, Any]) -> dict[str, Any]:
     from bench.data.collect import collect
+    from bench.repro.artifacts import dataset_digests
 
     collect(Path(p["suite"]), int(p["episodes_per_task"]), Path(p["out_dir"]),
             workers=int(p["workers"]), progress=True)  # fmt: skip
     if not (Path(p["out_dir"]) / "meta.json").is_file():
         raise UserError(f"collection finished without writing {p['out_dir']}/meta.json")
-    return {"path": p["out_dir"]}
+    return {"path": p["out_dir"], "artifacts": dataset_digests(p["out_dir"])}
+
+
+def _check_host(p: dict[str, Any]) -> dict[str, Any]:
+    """This process's host class, refused when it is not the class the job was planned for
+    (a Ray node of another CPU, other numeric-mode variables): the output would be kept under
+    a key that names another class."""
+    from bench.core.host import host_class
+
+    cls = host_class(int(p["threads"]))
+    planned = p.get("host")
+    if planned and cls["id"] != planned:
+        raise UserError(
+            f"this machine's host class {cls['id']} is not the class {planned} the job was "
+            "planned for (a node of another CPU, or other ATEN_CPU_CAPABILITY / MKL_CBWR / "
+            "ONEDNN_MAX_CPU_ISA variables): plan and run host-bound jobs on one host class"
+        )
+    return cls
 
 
 def _run_teacher(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.repro.artifacts import stamp
     from bench.teachers import train_teacher
 
+    host = _check_host(p)
     path = train_teacher(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
                          device=p.get("device"), threads=int(p["threads"]),
                          progress=True)  # fmt: skip
-    return {"path": str(path)}
+    weights = stamp("teacher", p)
+    return {"path": str(path), "host": host, "stamp": weights, "artifacts": {"weights": weights}}
 
 
 def _run_cache(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.repro.artifacts import cache_digests, stamp
     from bench.teachers import build_cache
 
+    host = _check_host(p)
     path = build_cache(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
                        device=p.get("device"), threads=int(p["threads"]),
                        progress=True)  # fmt: skip
-    return {"path": str(path)}
+    return {"path": str(path), "host": host, "stamp": stamp("cache", p),
+            "artifacts": cache_digests(p["data_dir"], p["teacher"])}  # fmt: skip
 
 
 def _run_train(p: dict[str, Any]) -> dict[str, Any]:
     from bench.core.devices import resolve_device
+    from bench.core.digests import checkpoint_digest
+    from bench.policies.specs import checkpoint_identity
+    from bench.training.hosts import host_summary
     from bench.training.trainer import resolve_config, train
 
+    _check_host(p)
     # Threads and the device do not enter the config hash: the worker's share is set here.
     cfg = resolve_config(p["profile"], {**p["switches"], "threads": int(p["threads"])})
     cfg = dataclasses.replace(cfg, device=resolve_device(p.get("device")))
@@ -193,7 +235,10 @@ def _run_train(p: dict[str, Any]) -> dict[str, Any]:
     if not (checkpoint / DONE_MARKER).is_file():
         raise UserError(f"training returned without a {DONE_MARKER} marker in {checkpoint}")
     done = json.loads((checkpoint / DONE_MARKER).read_text() or "{}")
-    return {"checkpoint": str(checkpoint), "device": done.get("device", cfg.device)}
+    artifacts = {"weights": checkpoint_digest(checkpoint),
+                 "identity": checkpoint_identity(checkpoint)}  # fmt: skip
+    return {"checkpoint": str(checkpoint), "device": done.get("device", cfg.device),
+            "host": host_summary(checkpoint), "artifacts": artifacts}  # fmt: skip
 
 
 def _run_eval(p: dict[str, Any]) -> dict[str, Any]:

@@ -25,9 +25,10 @@ from typing import Any, TextIO
 from bench.core.errors import ConfigError, UserError
 from bench.core.files import atomic_write_text
 from bench.core.paths import REPO
-from bench.orchestrate.executors import Bar, LocalExecutor, RayExecutor
+from bench.orchestrate.executors import LocalExecutor, RayExecutor
 from bench.orchestrate.grid import Grid, load_grid
 from bench.orchestrate.jobs import (
+    HOST_BOUND,
     KINDS,
     Assessment,
     Backend,
@@ -39,10 +40,10 @@ from bench.orchestrate.jobs import (
     assess,
     build_graph,
 )
+from bench.orchestrate.view import POLL_S, STATE_ORDER, JobView, duration, format_bar
 from bench.tracking.base import WandbSettings
 
 EXECUTORS = ("local", "ray")
-POLL_S = 0.5  # scheduler tick: event wait, view refresh
 MANIFEST = "grid.json"  # <results>/grid.json: the rows of the last run and their store runs
 
 
@@ -81,6 +82,9 @@ class RunArgs:
     """GPUs each teacher, cache and training job requests from Ray (a fraction shares one)."""
     wandb: WandbSettings | None = None
     """`--track`: the training and evaluation jobs also log to W&B (TensorBoard always)."""
+    reuse_other_hosts: bool = False
+    """Use finished teacher, cache and training jobs of another host class where this class has
+    none, instead of training them again here (`--reuse-other-hosts`)."""
 
 
 @dataclass
@@ -135,6 +139,7 @@ def run(args: RunArgs, backend: Backend | None = None, out: TextIO | None = None
         layout=Layout(args.work, args.results), threads=threads_per_job(args.jobs),
         only=tuple(args.only), seeds=_seeds(args.seeds), device=args.device,
         gpus_per_train=args.gpus_per_train, wandb=args.wandb,
+        reuse_other_hosts=args.reuse_other_hosts,
     )  # fmt: skip
     if args.dry_run:
         graph = build_graph(settings, backend)
@@ -358,7 +363,7 @@ class Scheduler:
                 from bench.orchestrate.runners import log_evaluation_job
 
                 log_evaluation_job(job.params, payload["run_id"])  # the store is on this host
-            self._finish(key, "done", _duration(time.time() - started))
+            self._finish(key, "done", duration(time.time() - started))
         else:
             log = self.layout.log_path(self.graph.jobs[key])
             self._finish(key, "failed", f"{payload} (log: {log})")
@@ -368,123 +373,6 @@ class Scheduler:
         if state in ("failed", "skipped"):
             self.summary.failures[key] = detail
         self.view.changed(key, state, detail)
-
-
-def _duration(seconds: float) -> str:
-    seconds = int(seconds)
-    if seconds >= 3600:
-        return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
-    return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
-
-
-# ---------------------------------------------------------------------------------------------
-# The live view.
-
-STATE_ORDER = ("running", "failed", "skipped", "interrupted", "queued", "done", "cached")
-
-
-class JobView:
-    """One view of every job and, for running jobs, their own progress bar.
-
-    On a terminal it redraws a block in place (at most every POLL_S); anywhere else (a pipe, a
-    file, CI logs) it prints one plain line per state change and, now and then, the progress of
-    the running jobs.
-    """
-
-    PLAIN_PROGRESS_S = 30.0
-
-    def __init__(self, graph: JobGraph, stream: TextIO, live: bool | None = None) -> None:
-        self.graph, self.stream = graph, stream
-        isatty = getattr(stream, "isatty", None)
-        self.live = bool(isatty and isatty()) if live is None else live
-        self.states: dict[str, str] = {}
-        self.bars: dict[str, list[Bar]] = {}
-        self.t0 = time.time()
-        self._drawn = 0
-        self._closed = False
-        self._last_draw = 0.0
-        self._last_plain_progress = time.time()
-
-    def start(self, states: dict[str, str]) -> None:
-        self.states = states
-        self.tick(force=True)
-
-    def changed(self, key: str, state: str, detail: str = "") -> None:
-        if state != "running":
-            self.bars.pop(key, None)
-        if not self.live:
-            self._line(f"{state:<8} {self.graph.jobs[key].label}  {detail}".rstrip())
-
-    def progress(self, key: str, bars: list[Bar]) -> None:
-        self.bars[key] = bars
-
-    def tick(self, force: bool = False) -> None:
-        now = time.time()
-        if self.live and (force or now - self._last_draw >= POLL_S):
-            self._redraw()
-            self._last_draw = now
-        elif not self.live and now - self._last_plain_progress >= self.PLAIN_PROGRESS_S:
-            self._last_plain_progress = now
-            for key, bars in self.bars.items():
-                if bars and self.states.get(key) == "running":
-                    self._line(f"running  {self.graph.jobs[key].label}  {format_bar(bars[0], 0)}")
-
-    def close(self) -> None:
-        """Draws the final state once; later calls do nothing."""
-        if self.live and self.states and not self._closed:
-            self._redraw()
-        self._closed = True
-
-    def _line(self, text: str) -> None:
-        stamp = time.strftime("%H:%M:%S")
-        self.stream.write(f"[{stamp}] {text}\n")
-        self.stream.flush()
-
-    def _redraw(self) -> None:
-        import shutil
-
-        size = shutil.get_terminal_size((100, 30))
-        lines = self.render(size.columns - 1, max(3, size.lines - 2))
-        up = f"\x1b[{self._drawn}F" if self._drawn else ""
-        self.stream.write(up + "\x1b[J" + "\n".join(lines) + "\n")
-        self.stream.flush()
-        self._drawn = len(lines)
-
-    def render(self, width: int, height: int) -> list[str]:
-        """The view as lines of at most `width` characters, at most `height` lines."""
-        counts = {s: 0 for s in STATE_ORDER}
-        for state in self.states.values():
-            counts[state] = counts.get(state, 0) + 1
-        header = f"jobs {len(self.states)}: " + ", ".join(
-            f"{n} {s}" for s, n in counts.items() if n or s in ("running", "queued", "done")
-        )
-        header += f"   [{_duration(time.time() - self.t0)}]"
-        keys = [k for s in STATE_ORDER for k in self.graph.jobs if self.states.get(k) == s]
-        label_w = min(32, max((len(self.graph.jobs[k].label) for k in keys), default=10))
-        body = [self._job_line(k, label_w, width) for k in keys]
-        if len(body) > height - 1:
-            hidden = len(body) - (height - 2)
-            body = body[: height - 2] + [f"  ... {hidden} more"]
-        return [header[:width]] + [line[:width] for line in body]
-
-    def _job_line(self, key: str, label_w: int, width: int) -> str:
-        state, label = self.states[key], self.graph.jobs[key].label
-        line = f"  {state:<8} {label[:label_w]:<{label_w}}"
-        bars = self.bars.get(key)
-        if state == "running" and bars:
-            line += "  " + format_bar(bars[0], max(10, min(30, width - len(line) - 40)))
-        return line
-
-
-def format_bar(bar: Bar, cells: int) -> str:
-    """`desc [#####.....] 12/40 episodes 1m02s` (no cells when `cells` is 0)."""
-    done = f"{bar.n:g}" + (f"/{bar.total:g}" if bar.total else "")
-    meter = ""
-    if cells and bar.total:
-        filled = int(cells * min(1.0, bar.n / bar.total))
-        meter = "[" + "#" * filled + "." * (cells - filled) + "] "
-    desc = f"{bar.desc}: " if bar.desc else ""
-    return f"{desc}{meter}{done} {bar.unit} {_duration(time.time() - bar.started)}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -502,6 +390,7 @@ def print_plan(
     tally = ", ".join(f"{counts[a]} {w}" for a, w in words.items() if counts.get(a))
     out.write(f"grid {s.grid.path} | profile {s.profile} | suite {s.suite} | "
               f"{len(graph.jobs)} jobs: {tally}\n")  # fmt: skip
+    print_hosts(graph, out)
     if detailed:
         action_w = {"run": "will run", "resume": "will resume", "cached": "cached",
                     "unneeded": "skip"}  # fmt: skip
@@ -510,6 +399,27 @@ def print_plan(
             v = verdicts[key]
             out.write(f"  {action_w[v.action]:<11} {job.label:<{label_w}}  {key}  {v.reason}\n")
     out.flush()
+
+
+def print_hosts(graph: JobGraph, out: TextIO) -> None:
+    """The host class of this run's trainings, and every finished job of another class the plan
+    found for them: retrained here, or reused with --reuse-other-hosts. Said before anything
+    runs, so that no table mixes host classes without a word."""
+    from bench.core.host import host_label
+
+    if not any(j.kind in HOST_BOUND for j in graph.jobs.values()) and not graph.crossings:
+        return
+    out.write(f"host class of the teacher, cache and training jobs: {host_label(graph.host)} "
+              f"[{graph.host.get('id')}]\n")  # fmt: skip
+    for c in graph.crossings:
+        where = portable(c.found.output)
+        if c.reused:
+            out.write(f"  reusing {c.job.label} made on another host class ({c.host}): "
+                      f"{where} (--reuse-other-hosts)\n")  # fmt: skip
+        else:
+            out.write(f"  {c.job.label}: the same job made on another host class ({c.host}) is "
+                      f"in {where}; running it again on this host class (--reuse-other-hosts "
+                      "would reuse it)\n")  # fmt: skip
 
 
 def print_summary(s: PlanSettings, summary: RunSummary, out: TextIO) -> None:
@@ -606,4 +516,5 @@ def load_manifest(results: str | os.PathLike[str]) -> dict[str, Any]:
         raise UserError(f"no {MANIFEST} in {results}: run `perturbation-suite run GRID`") from None
 
 
-__all__ = ["Job", "RunArgs", "RunSummary", "load_manifest", "portable", "run", "threads_per_job"]
+__all__ = ["STATE_ORDER", "Job", "JobView", "RunArgs", "RunSummary", "format_bar", "load_manifest",
+           "portable", "run", "threads_per_job"]

@@ -11,8 +11,11 @@ are rewritten relative to the checkout (`suites/...`) and to the grid's work fol
 (`runs/...`), which is where the same `perturbation-suite run` command puts them by default.
 
 Beside them, PROVENANCE.md and provenance.json: the command, the commits that trained and
-evaluated each run, seeds and valid episodes per run, which of the grid's jobs had finished,
-every job's wall time, and the machine.
+evaluated each run, seeds and valid episodes per run, the host classes each run was trained and
+evaluated on, which of the grid's jobs had finished, every job's wall time, the content hashes
+of every job's artefacts (demonstrations per episode, teacher weights, teacher cache, checkpoint
+weights: `perturbation-suite compare-artifacts` sets a reproduction's beside them), and the
+machine that published.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bench import store_hosts
 from bench.core.errors import UserError
 from bench.core.files import atomic_write_text
 from bench.core.versions import package_versions
@@ -90,6 +94,7 @@ def run_summaries(store: Path) -> list[dict[str, Any]]:
             "SELECT run_id, category = 'in_domain', arm, COUNT(success), SUM(success), "
             "COUNT(*) - COUNT(success) FROM episodes GROUP BY 1, 2, 3"
         ).fetchall()
+        roles, classes = store_hosts.read(con)
     finally:
         con.close()
     tally: dict[str, dict[str, Any]] = {}
@@ -101,12 +106,23 @@ def run_summaries(store: Path) -> list[dict[str, Any]]:
     out = []
     for run_id, name, config_json, commit, status, created, updated in runs:
         config = json.loads(config_json)
+        hosts = {r: store_hosts.role_hosts(roles, run_id, r) for r in store_hosts.ROLES}
         out.append({
             "run_id": run_id, "name": name, "seed": config.get("seed"), "commit": commit,
             "status": status, "created_at": created, "updated_at": updated,
-            "episodes": tally.get(run_id, {"errors": 0}),
+            "episodes": tally.get(run_id, {"errors": 0}), "policy": config.get("policy"),
+            "hosts": hosts,
         })  # fmt: skip
     return out
+
+
+def host_classes(store: Path) -> dict[str, Any]:
+    """Every host class the (published) store names, by id."""
+    con = sqlite3.connect(store)
+    try:
+        return store_hosts.read(con)[1]
+    finally:
+        con.close()
 
 
 def job_times(*ledgers: Path) -> list[dict[str, Any]]:
@@ -225,7 +241,8 @@ def publish(
         "profile": manifest.get("profile"), "suite": manifest.get("suite"), "note": note,
         "evaluations_done": sum(r.get("state") in FINISHED for r in rows),
         "evaluations_planned": len(rows), "grid_rows": rows,
-        "runs": run_summaries(out / STORE_FILE), "jobs": jobs, "job_span": job_span(jobs),
+        "runs": run_summaries(out / STORE_FILE), "hosts": host_classes(out / STORE_FILE),
+        "artifacts": job_artifacts(*ledgers), "jobs": jobs, "job_span": job_span(jobs),
         "machine": machine(), "curves": [f"{CURVES_DIR}/{c.name}" for c in curves],
     }  # fmt: skip
     atomic_write_text(out / "provenance.json", json.dumps(provenance, indent=1))
@@ -265,14 +282,18 @@ def provenance_markdown(p: dict[str, Any]) -> str:
     if p["note"]:
         lines += ["", p["note"]]
     lines += ["", "## Runs: valid episodes (successes) per arm", "",
-              "| row | seed | commit | status | in-domain | perturbed | clean twins | errors |",
-              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| row | seed | commit | status | in-domain | perturbed | clean twins | errors | "
+              "trained on | evaluated on |",
+              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for run in p["runs"]:
         e = run["episodes"]
         cells = [_count(e.get(part)) for part in ("in_domain", "perturbed", "clean")]
         seed = "-" if run["seed"] is None else run["seed"]
+        hosts = run.get("hosts", {})
         lines.append(f"| {run['name']} | {seed} | {run['commit']} | {run['status']} | "
-                     f"{' | '.join(cells)} | {e['errors']} |")  # fmt: skip
+                     f"{' | '.join(cells)} | {e['errors']} | {_hosts(hosts.get('train'))} | "
+                     f"{_hosts(hosts.get('eval'))} |")  # fmt: skip
+    lines += host_lines(p.get("hosts", {})) + artifact_lines(p.get("artifacts", []))
     missing = [r for r in p["grid_rows"] if r.get("state") not in FINISHED]
     if missing:
         lines += ["", "## Planned, not finished", ""]
@@ -281,6 +302,60 @@ def provenance_markdown(p: dict[str, Any]) -> str:
     lines += ["", "## Job wall times", "", "| job | started (UTC) | wall |", "|---|---|---|"]
     lines += [f"| {j['label']} | {j['started']} | {_duration(j['wall_s'])} |" for j in p["jobs"]]
     return "\n".join(lines) + "\n"
+
+
+def _hosts(ids: list[str] | None) -> str:
+    from bench.core.host import UNKNOWN, UNTRAINED
+
+    ids = ids or [UNKNOWN]
+    return "-" if ids == [UNTRAINED] else ", ".join(f"`{h}`" if h != UNKNOWN else h for h in ids)
+
+
+def host_lines(classes: dict[str, Any]) -> list[str]:
+    """The `## Host classes` section: each class the runs name, in words and in full."""
+    from bench.core.host import host_label
+
+    lines = ["", "## Host classes", ""]
+    if not classes:
+        return lines + ["No run records its host class (the store was written before host "
+                        "classes were recorded): every run's host is unknown."]  # fmt: skip
+    lines += ["| id | class | CPU | kernel flags | mode | threads | torch / MKL / oneDNN |",
+              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for host_id, c in sorted(classes.items()):
+        env = ", ".join(f"{k}={v}" for k, v in sorted((c.get("env") or {}).items())) or "native"
+        lines.append(
+            f"| `{host_id}` | {host_label(c)} | {c.get('vendor')} {c.get('model_name')} (family "
+            f"{c.get('family')}, model {c.get('model')}) | {' '.join(c.get('isa', []))} "
+            f"({c.get('capability')}) | {env} | {c.get('threads')} | {c.get('torch')} / "
+            f"{c.get('mkl')} / {c.get('onednn')} |"
+        )
+    return lines
+
+
+def job_artifacts(*ledgers: Path) -> list[dict[str, Any]]:
+    """The recorded artefact hashes of every job of the ledgers (bench.repro.artifacts), in
+    stage order: slot, kind, key, host class id and the hashes."""
+    from bench.repro.compare import ledger_artifacts
+
+    found = []
+    for folder in ledgers:
+        found += ledger_artifacts(folder)
+    return found
+
+
+def artifact_lines(artifacts: list[dict[str, Any]]) -> list[str]:
+    """The `## Artefacts` section: each job's content hashes (per-episode hashes in
+    provenance.json)."""
+    lines = ["", "## Artefacts: content hashes (no paths)", ""]
+    if not artifacts:
+        return lines + ["No job recorded artefact hashes (published before they were, or "
+                        "without --work)."]  # fmt: skip
+    lines += ["| job | key | host | artefact | hash |", "|---|---|---|---|---|"]
+    for a in artifacts:
+        for name, value in a["hashes"].items():
+            lines.append(f"| {a['slot']} | `{a['key']}` | {a.get('host') or 'unknown'} | {name} "
+                         f"| `{value}` |")  # fmt: skip
+    return lines
 
 
 def _curves_line(curves: list[str]) -> str:

@@ -72,7 +72,12 @@ from bench.report.table_model import (
     WELCH,
     AblationTable,
 )
-from bench.report.table_notes import missing_reference_note, section_notes, seed_note
+from bench.report.table_notes import (
+    host_crossings,
+    missing_reference_note,
+    section_notes,
+    seed_note,
+)
 from bench.store import Store
 
 __all__ = ["AblationTable", "build_table", "seed_partners"]
@@ -489,7 +494,8 @@ def build_table(
     default = against if against in names else None
     blind = BLIND_ROW if BLIND_ROW in names else None
     missing = [r for r in (against, BLIND_ROW) if r not in names]
-    notes = found.notes + missing_reference_note(missing)
+    other_host, host_notes = host_crossings(runs, store.run_hosts()[0], default)
+    notes = found.notes + missing_reference_note(missing) + host_notes
     if against != DEFAULT_ROW:
         notes.insert(0, f"every Δ column compares a row with the row {against!r} (`--against "
                         f"{against}`), not with the default")  # fmt: skip
@@ -514,6 +520,7 @@ def build_table(
         blind_deltas=blind_deltas,
         blind_name=blind,
         near_blind=near_blind,
+        other_host=other_host,
         section_notes=notes_under,
         seed_cells=seed_cells,
         seed_levels=seed_levels,

@@ -14,6 +14,7 @@ from bench.report.table_model import (
     AVERAGE,
     BLIND_COLUMNS,
     NEAR_BLIND_MARK,
+    OTHER_HOST_MARK,
     PAIR_COLUMNS,
     TOTAL,
     WELCH,
@@ -70,8 +71,10 @@ def format_pairs(row: pd.Series) -> str:
 
 def run_label(table: AblationTable, name: str) -> str:
     """The row's name as the tables print it: with ` (≈ blind)` when it is not significantly
-    above the blind control in-domain."""
-    return name + NEAR_BLIND_MARK if name in table.near_blind else name
+    above the blind control in-domain, ` (other host)` when its Δ compares trainings of two
+    host classes."""
+    label = name + NEAR_BLIND_MARK if name in table.near_blind else name
+    return label + OTHER_HOST_MARK if name in table.other_host else label
 
 
 def _delta_texts(

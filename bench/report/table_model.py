@@ -12,6 +12,7 @@ import pandas as pd
 DEFAULT_ROW = "default"
 BLIND_ROW = "blind"  # the image-free control: a policy not above it has not shown it sees
 NEAR_BLIND_MARK = " (≈ blind)"
+OTHER_HOST_MARK = " (other host)"  # its Δ compares trainings of two host classes
 BLIND_COLUMNS = {"in_domain": "vs blind (in-domain)", "perturbed": "vs blind (Total)"}
 GROUPS = ("in_domain", "perturbed", "clean")
 AVERAGE, TOTAL = "average", "total"
@@ -73,6 +74,9 @@ class AblationTable:
     near_blind: list[str] = field(default_factory=list)
     """Names of the rows whose in-domain success is not significantly above the blind
     control's (a comparison exists, and p >= 0.05 or Δ <= 0)."""
+    other_host: list[str] = field(default_factory=list)
+    """Names of the rows whose Δ compares runs trained on different host classes (both known:
+    bench/store_hosts.py); a run of unknown host is not guessed."""
     section_notes: dict[str, list[str]] = field(default_factory=dict)
     """Notes printed under one section: `perturbed` (the main table) or `clean`; the statements
     of power and the rows marked ≈ blind."""

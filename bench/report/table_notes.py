@@ -1,6 +1,7 @@
 """What the ablation table tells its reader besides its cells: how many training seeds each row
-has, which reference row is missing, which rows are marked ≈ blind, and under each section the
-smallest difference vs the default its sample sizes detect (the statement of power).
+has, which reference row is missing, which rows are marked ≈ blind, which Δ compare trainings of
+two host classes, and under each section the smallest difference vs the default its sample sizes
+detect (the statement of power).
 
 `bench.report.table.build_table` puts these sentences in `AblationTable.notes` and
 `AblationTable.section_notes`; the files print them (`bench.report.output`).
@@ -19,12 +20,40 @@ from bench.report.table_model import (
     BLIND_ROW,
     DEFAULT_ROW,
     NEAR_BLIND_MARK,
+    OTHER_HOST_MARK,
     TOTAL,
     column_label,
 )
 
 POWER = 0.8  # the power of the detectable differences the table states
 WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, assumed without pairs
+
+
+def host_crossings(
+    runs: pd.DataFrame, roles: dict[str, dict[str, list[str]]], reference: str | None
+) -> tuple[list[str], list[str]]:
+    """(rows, notes): the rows whose Δ vs `reference` compares runs trained on different host
+    classes, and the note saying so. Only recorded classes count: a run of unknown host (stored
+    before hosts were) and an untrained reference are not guessed at."""
+    from bench.core.host import UNKNOWN, UNTRAINED
+
+    known: dict[str, set[str]] = {}
+    for run_id, name in zip(runs["run_id"], runs["name"], strict=True):
+        ids = roles.get(run_id, {}).get("train", [])
+        known.setdefault(name, set()).update(h for h in ids if h not in (UNKNOWN, UNTRAINED))
+    theirs = known.get(reference or "", set())
+    if not theirs:
+        return [], []
+    crossing = [n for n, mine in known.items()
+                if n != reference and mine and len(mine | theirs) > 1]  # fmt: skip
+    if not crossing:
+        return [], []
+    described = "; ".join(f"{n}: {', '.join(sorted(known[n]))}" for n in [*crossing, reference])
+    note = (f"marked{OTHER_HOST_MARK}: the Δ vs {reference!r} of {', '.join(crossing)} compares "
+            f"runs trained on different host classes ({described}); training follows the CPU's "
+            "kernels, so such a Δ mixes the switch with the host: train both rows on one host "
+            "class (`perturbation-suite runs` lists each run's)")  # fmt: skip
+    return crossing, [note]
 
 
 def missing_reference_note(missing: list[str]) -> list[str]:

@@ -1,0 +1,1 @@
+"""Reproducibility: host classes at work, artefact hashes compared, the reference check."""
