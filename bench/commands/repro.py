@@ -105,7 +105,8 @@ def run_compare(args: argparse.Namespace) -> int:
     print(f"reproduction: {repro.name}\nreference:    {reference.name}")
     print("\n".join(result.lines))
     if result.first is None:
-        print("no difference in what both sides record" if result.compared else "")
+        if result.compared:
+            print("no difference in what both sides record")
         return 0
     print(f"first difference: {result.first}")
     return 1
