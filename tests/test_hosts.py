@@ -177,7 +177,8 @@ def test_the_table_flags_a_delta_across_host_classes_and_guesses_no_unknown(
     table = build_table(store)
     assert table.other_host == ["states_16"]
     (note,) = [n for n in table.notes if "different host classes" in n]
-    assert f"states_16: {there['id']}" in note and f"default: {here['id']}" in note
+    assert f"states_16: trained on {there['id']}" in note
+    assert f"default: trained on {here['id']}" in note
     from bench.report.output import write_table
 
     written = write_table(table, tmp_path / "out")

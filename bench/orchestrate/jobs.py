@@ -35,8 +35,10 @@ KINDS = ("collect", "teacher", "cache", "train", "eval")
 KEY_CHARS = 16  # hex characters of a job key (64 bits)
 # Kinds whose output follows the host's floating-point kernels (teacher and policy training,
 # the teacher's inference into the cache): their key holds the host class, so a cache never
-# crosses host classes (docs/orchestration.md, "Hosts"). Collection and evaluation gave the same
-# episodes on every host measured, and keep keys without it.
+# crosses host classes (docs/orchestration.md, "Hosts"). The evaluation of a trained row holds
+# it too (a checkpoint's actions differ in their last digits between kernel sets); collection
+# and the scripted and random policies run no torch model and gave the same episodes on every
+# host measured: their keys hold none.
 HOST_BOUND = ("teacher", "cache", "train")
 
 
@@ -239,6 +241,8 @@ class JobGraph:
     profile: str = ""
     host: dict[str, Any] = field(default_factory=dict)
     """The host class this run's teacher, cache and training jobs run on (bench.core.host)."""
+    eval_host: dict[str, Any] = field(default_factory=dict)
+    """The host class of its evaluations of trained rows (one thread a rollout worker)."""
     crossings: list[Crossing] = field(default_factory=list)
     """Finished jobs of another host class this plan found for its host-bound jobs."""
 
@@ -298,16 +302,18 @@ class PlanSettings:
 def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
     """Expands the grid's rows into jobs keyed by their resolved inputs."""
     grid = s.grid
-    graph = JobGraph(suite=s.suite, profile=s.profile, host=backend.host_class(s.threads))
+    graph = JobGraph(suite=s.suite, profile=s.profile)
     suite_hash = backend.suite_hash(s.suite)
     rows = grid.selected_rows(s.profile, s.only)
+    if any(r.trained for r in rows):  # (torch is loaded for the class: only when it matters)
+        graph.host, graph.eval_host = backend.host_class(s.threads), backend.host_class(1)
     collect = (
         graph.add(_collect_job(s, suite_hash, backend)) if any(r.trained for r in rows) else None
     )
     caches: dict[str, Job] = {}
     for row in rows:
         if not row.trained:
-            ev = graph.add(_eval_job(s, row, None, None, suite_hash, backend))
+            ev = graph.add(_eval_job(s, graph, row, None, None, suite_hash, backend))
             graph.evals.append((row, None, ev.key))
             continue
         assert collect is not None
@@ -316,7 +322,7 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
         for seed in s.seeds or grid.seeds_for(s.profile):
             job = _train_job(s, graph, row, seed, collect, caches.get(row.teacher), backend)
             train = graph.add(settle_host(s, graph, job, backend))
-            ev = graph.add(_eval_job(s, row, seed, train, suite_hash, backend))
+            ev = graph.add(_eval_job(s, graph, row, seed, train, suite_hash, backend))
             graph.evals.append((row, seed, ev.key))
     return graph
 
@@ -399,8 +405,8 @@ def _train_job(
 
 
 def _eval_job(
-    s: PlanSettings, row: Row, seed: int | None, train: Job | None, suite_hash: str,
-    backend: Backend,
+    s: PlanSettings, graph: JobGraph, row: Row, seed: int | None, train: Job | None,
+    suite_hash: str, backend: Backend,
 ) -> Job:  # fmt: skip
     ev = s.grid.eval
     categories = list(ev.categories) if ev.categories else None
@@ -409,6 +415,11 @@ def _eval_job(
         "axis": row.axis, "seed": seed, "categories": categories, "clean_arm": ev.clean_arm,
         "replan": ev.replan, "code": backend.code_version("eval"),
     }  # fmt: skip
+    # A trained policy's actions follow the kernels too (docs/orchestration.md, "Hosts"); the
+    # scripted and random policies run no torch, and their keys hold no host.
+    hosted = host_params(graph, graph.eval_host) if train else {}
+    if train:
+        inputs["host"] = graph.eval_host.get("id")
     key = job_key("eval", inputs)
     suffix = "" if seed is None else f" s{seed}"
     config = {
@@ -424,17 +435,18 @@ def _eval_job(
                 "results_dir": str(s.layout.results), "name": row.name, "config": config,
                 "categories": categories, "workers": ev.workers, "clean_arm": ev.clean_arm,
                 "replan": ev.replan, "train_ledger": train.ledger_dir if train else None,
-                "train_key": train.key if train else None,
+                "train_key": train.key if train else None, **hosted,
                 "tracking": tracking(s, row, seed, "eval",
                                      train.inputs["config"] if train else None).to_dict()},
         cpus=ev.workers,
     )  # fmt: skip
 
 
-def host_params(graph: JobGraph) -> dict[str, Any]:
-    """What a host-bound job carries of its class: the id its runner checks it runs on, and the
-    class its ledger record keeps."""
-    return {"host": graph.host.get("id"), "host_class": graph.host}
+def host_params(graph: JobGraph, cls: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What a host-bound job carries of its class (the training class unless `cls`): the id its
+    runner checks it runs on, and the class its ledger record keeps."""
+    cls = graph.host if cls is None else cls
+    return {"host": cls.get("id"), "host_class": cls}
 
 
 def host_keys(

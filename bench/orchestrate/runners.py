@@ -246,6 +246,8 @@ def _run_eval(p: dict[str, Any]) -> dict[str, Any]:
     from bench.evaluation.recorder import StoreRecorder
     from bench.orchestrate.records import results_recorder
 
+    if p.get("host"):  # a trained policy's evaluation: one thread a rollout worker
+        _check_host({**p, "threads": 1})
     policy = p["policy"]
     if p.get("train_ledger"):  # a trained row: the checkpoint its train job recorded
         policy = str(_checkpoint_of(p["train_ledger"], p["train_key"], Path(policy)))

@@ -32,27 +32,34 @@ WORST_CASE_DISCORDANCE = 0.5  # psi of two independent runs at 50 % success, ass
 def host_crossings(
     runs: pd.DataFrame, roles: dict[str, dict[str, list[str]]], reference: str | None
 ) -> tuple[list[str], list[str]]:
-    """(rows, notes): the rows whose Δ vs `reference` compares runs trained on different host
-    classes, and the note saying so. Only recorded classes count: a run of unknown host (stored
-    before hosts were) and an untrained reference are not guessed at."""
+    """(rows, notes): the rows whose Δ vs `reference` compares runs trained (or, trained
+    policies, evaluated) on different host classes, and the note saying so. Only recorded
+    classes count: a run of unknown host (stored before hosts were) is not guessed at, and an
+    untrained reference has no training host."""
     from bench.core.host import UNKNOWN, UNTRAINED
 
-    known: dict[str, set[str]] = {}
+    known: dict[str, dict[str, set[str]]] = {}
     for run_id, name in zip(runs["run_id"], runs["name"], strict=True):
-        ids = roles.get(run_id, {}).get("train", [])
-        known.setdefault(name, set()).update(h for h in ids if h not in (UNKNOWN, UNTRAINED))
-    theirs = known.get(reference or "", set())
-    if not theirs:
+        hosts = roles.get(run_id, {})
+        trained = [h for h in hosts.get("train", []) if h not in (UNKNOWN, UNTRAINED)]
+        mine = known.setdefault(name, {"train": set(), "eval": set()})
+        mine["train"].update(trained)
+        if trained:  # where an untrained policy ran changes nothing it does
+            mine["eval"].update(h for h in hosts.get("eval", []) if h != UNKNOWN)
+    theirs = known.get(reference or "")
+    if not theirs or not theirs["train"]:
         return [], []
-    crossing = [n for n, mine in known.items()
-                if n != reference and mine and len(mine | theirs) > 1]  # fmt: skip
+    crossing = [n for n, mine in known.items() if n != reference and any(
+        mine[r] and theirs[r] and len(mine[r] | theirs[r]) > 1 for r in ("train", "eval"))]
     if not crossing:
         return [], []
-    described = "; ".join(f"{n}: {', '.join(sorted(known[n]))}" for n in [*crossing, reference])
+    described = "; ".join(
+        f"{n}: trained on {', '.join(sorted(known[n]['train']))}, evaluated on "
+        f"{', '.join(sorted(known[n]['eval'])) or 'unknown'}" for n in [*crossing, reference])
     note = (f"marked{OTHER_HOST_MARK}: the Δ vs {reference!r} of {', '.join(crossing)} compares "
-            f"runs trained on different host classes ({described}); training follows the CPU's "
-            "kernels, so such a Δ mixes the switch with the host: train both rows on one host "
-            "class (`perturbation-suite runs` lists each run's)")  # fmt: skip
+            f"runs of different host classes ({described}); training and a checkpoint's "
+            "actions follow the CPU's kernels, so such a Δ mixes the switch with the host: run "
+            "both rows on one host class (`perturbation-suite runs` lists each run's)")
     return crossing, [note]
 
 

@@ -74,7 +74,8 @@ class Verdict:
             f"synthetic windows, seed 0, {r['threads']} thread(s)), numeric mode {self.mode}",
             f"host class: {host_label(host)} [{host['id']}]",
             f"weights {r['weights']} (initial weights {r['initial']}), loss {r['loss']}, "
-            f"{r['seconds']:.1f} s of training",
+            f"{r['seconds']:.1f} s of training ({r['cpu_seconds']:.1f} s CPU, "
+            f"{1000 * r['cpu_seconds'] / r['steps']:.0f} ms CPU a step)",
         ]
         if self.same_class is not None:
             word = "match" if self.same_class else "MISMATCH"

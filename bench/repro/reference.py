@@ -104,7 +104,8 @@ def train_reference(
 ) -> dict[str, Any]:
     """Trains the reference job (into `out`, else a temporary folder) and returns its figures:
     `initial` and `weights` (hashes of the initial and trained inference weights), `loss` (the
-    last logged mean loss), `seconds` (training only) and the host class it ran on."""
+    last logged mean loss), `seconds` and `cpu_seconds` (wall and process CPU time of the
+    training alone: CPU time is what a busy machine changes least) and the host class."""
     import torch
 
     from bench.core.digests import checkpoint_digest, tensors_digest
@@ -117,9 +118,9 @@ def train_reference(
     initial = tensors_digest(Trainer(cfg, dataset, TEACHER_DIM).model.inference_state_dict())
     with tempfile.TemporaryDirectory(prefix="repro-check-") as tmp:
         folder = Path(out) if out is not None else Path(tmp)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         fit(cfg, dataset, folder, NORMALIZATION, teacher_dim=TEACHER_DIM, progress=False)
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         weights = checkpoint_digest(folder)
         loss = _last_loss(folder / "metrics.jsonl")
     return {
@@ -129,6 +130,7 @@ def train_reference(
         "weights": weights,
         "loss": loss,
         "seconds": round(seconds, 2),
+        "cpu_seconds": round(cpu, 2),
         "host": host_class(threads),
     }
 
