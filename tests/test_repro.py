@@ -118,3 +118,21 @@ def test_repro_check_in_the_avx2_mode_runs_with_the_mode_s_variables(tmp_path: P
     moded = _check("--mode", "avx2", "--record-file", str(tmp_path / "r.json"))
     assert moded.returncode == EXIT_UNRECORDED, moded.stdout + moded.stderr
     assert "numeric mode avx2" in moded.stdout and " AVX2 " in moded.stdout
+
+
+def test_a_hash_of_other_training_code_is_compared_and_said_to_be() -> None:
+    """The verdict's logic on recorded entries (no training: a result as train_reference gives)."""
+    from bench.repro.check import judge
+
+    here, there = host_class(1), {**host_class(1), "vendor": "GenuineIntel", "id": "0" * 12}
+    result = {"steps": 40, "threads": 1, "weights": "w1", "initial": "i", "loss": 1.0,
+              "seconds": 1.0, "cpu_seconds": 1.0, "host": here}  # fmt: skip
+    entry = {"mode": "native", "steps": 40, "weights": "w1", "host": here, "code": "old",
+             "recorded": "2026-12-25", "commit": "abc"}  # fmt: skip
+    verdict = judge(result, [entry, {**entry, "host": there, "weights": "w2"}], "new")
+    assert verdict.exit_code == 0 and verdict.same_class
+    text = "\n".join(verdict.lines())
+    assert "match: the hash recorded on this host class (2026-12-25, commit abc; other " in text
+    assert "mismatch: w2 recorded on host class GenuineIntel" in text  # the mode did not travel
+    assert judge({**result, "weights": "w3"}, [entry], "old").exit_code == EXIT_MISMATCH
+    assert judge(result, [{**entry, "mode": "avx2"}], "old").exit_code == EXIT_UNRECORDED

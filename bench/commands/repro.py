@@ -21,8 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "them with the hashes suites/reference/repro_check.json records for the numeric mode "
         "(native: the kernels the CPU selects; avx2: ATEN_CPU_CAPABILITY=avx2 MKL_CBWR=AVX2 "
         "ONEDNN_MAX_CPU_ISA=AVX2) on this host class and on others. Prints match or mismatch "
-        "with the host class. Exit 0: match; 1: mismatch; 4: no hash recorded for this mode "
-        "and code (--record writes one).",
+        "with the host class; a hash recorded for other training code is compared and said to be. "
+        "Exit 0: match; 1: mismatch; 4: no hash recorded for this mode (--record writes one).",
     )
     check.add_argument("--mode", choices=tuple(MODES), default=None,
                        help="numeric mode to train in (default: the one this environment's "

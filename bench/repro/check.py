@@ -8,7 +8,8 @@ selects; `avx2`, every library held to AVX2), the weight hash the reference job
 hashes its weights and compares:
 
 - with the hash of its own host class: they must match (a training is deterministic on one
-  class); a mismatch there is a bug or a change the code hash does not see;
+  class); a mismatch there is a bug, or an entry recorded for other training code (said so:
+  re-record after a change of what training computes);
 - with the hashes of other classes in the same mode: a match says the mode carries the weights
   across those two classes, a mismatch that it does not.
 
@@ -55,10 +56,17 @@ class Verdict:
     code: str
     same_class: bool | None = None
     """Whether the weights match the hash recorded on this host class (None: none recorded)."""
+    same_class_entry: dict[str, Any] | None = None
     others: list[tuple[dict[str, Any], bool]] = field(default_factory=list)
     """(recorded entry of another class in this mode, whether it matches)."""
-    stale: int = 0
-    """Entries of this mode recorded for other code (not compared)."""
+
+    def _when(self, entry: dict[str, Any]) -> str:
+        """`(2026-12-25, commit abc)`, and a warning when the entry is of other training code:
+        a mismatch may then be the code's (re-record after a change of what training computes)."""
+        when = f"({entry.get('recorded', '?')}, commit {entry.get('commit', '?')}"
+        if entry.get("code") != self.code:
+            when += f"; other training code {entry.get('code')}, this is {self.code}"
+        return when + ")"
 
     @property
     def exit_code(self) -> int:
@@ -77,17 +85,15 @@ class Verdict:
             f"{r['seconds']:.1f} s of training ({r['cpu_seconds']:.1f} s CPU, "
             f"{1000 * r['cpu_seconds'] / r['steps']:.0f} ms CPU a step)",
         ]
-        if self.same_class is not None:
+        if self.same_class is not None and self.same_class_entry is not None:
             word = "match" if self.same_class else "MISMATCH"
-            out.append(f"{word}: the hash recorded on this host class")
+            out.append(f"{word}: the hash recorded on this host class "
+                       f"{self._when(self.same_class_entry)}")  # fmt: skip
         for entry, matches in self.others:
             word = "match" if matches else "mismatch"
             out.append(f"{word}: {entry['weights']} recorded on host class "
                        f"{host_label(entry['host'])} [{entry['host']['id']}] "
-                       f"({entry.get('recorded', '?')})")  # fmt: skip
-        if self.stale:
-            out.append(f"({self.stale} hash(es) of mode {self.mode} were recorded for other "
-                       f"training code, not compared; this code is {self.code})")  # fmt: skip
+                       f"{self._when(entry)}")  # fmt: skip
         verdict = {0: "match", EXIT_MISMATCH: "MISMATCH", EXIT_UNRECORDED: "no recorded hash"}
         out.append(f"repro-check: {verdict[self.exit_code]} (mode {self.mode}, host class "
                    f"{host['id']})")  # fmt: skip
@@ -108,18 +114,21 @@ def load_record(path: Path = RECORD) -> list[dict[str, Any]]:
 
 
 def judge(result: dict[str, Any], entries: list[dict[str, Any]], code: str) -> Verdict:
-    """Compares a check's weights with the recorded entries of its mode and steps."""
+    """Compares a check's weights with the recorded entries of its mode and steps: per host
+    class the entry of this training code, else its latest of other code (said so)."""
     mode = mode_of(result["host"].get("env") or {})
     verdict = Verdict(result, mode, code)
+    best: dict[str, dict[str, Any]] = {}
     for entry in entries:
         if entry.get("mode") != mode or entry.get("steps") != result["steps"]:
             continue
-        if entry.get("code") != code:
-            verdict.stale += 1
-            continue
+        host = str(entry.get("host", {}).get("id"))
+        if host not in best or best[host].get("code") != code:
+            best[host] = entry  # this code's entry wins; else the last recorded
+    for host, entry in best.items():
         matches = entry.get("weights") == result["weights"]
-        if entry.get("host", {}).get("id") == result["host"]["id"]:
-            verdict.same_class = matches
+        if host == result["host"]["id"]:
+            verdict.same_class, verdict.same_class_entry = matches, entry
         else:
             verdict.others.append((entry, matches))
     return verdict
