@@ -184,3 +184,40 @@ def test_the_table_flags_a_delta_across_host_classes_and_guesses_no_unknown(
     written = write_table(table, tmp_path / "out")
     assert "states_16 (other host)" in Path(written.markdown).read_text()
     store.close()
+
+
+def test_provenance_lists_each_run_s_host_classes_and_the_artefact_hashes(tmp_path: Path) -> None:
+    from test_publish import grid_results
+
+    from bench.report.publish import publish
+
+    results = grid_results(tmp_path)
+    store = Store(results)
+    here = host_class(1)
+    run_id = next(r for r in store.runs_df()["run_id"] if store.run_info(r)["name"] == "default")
+    info = store.run_info(run_id)
+    store.ensure_run(info["name"], info["config"], info["policy"], info["suite_path"],
+                     info["suite_hash"], hosts={"train": [here], "eval": here})  # fmt: skip
+    store.close()
+    work = tmp_path / "machine" / "runs"
+    (work / "jobs").mkdir(parents=True)
+    record = {"key": "k1", "kind": "train", "slot": "train/default/s0", "label": "train default s0",
+              "inputs": {"host": here["id"]}, "output": str(work / "train" / "default_s0-k1"),
+              "started_at": 1797500000.0, "finished_at": 1797500100.0, "wall_s": 100.0,
+              "result": {"artifacts": {"weights": "a2532eb35cd976b4",
+                                       "identity": "checkpoint:0123456789abcdef"}}}  # fmt: skip
+    (work / "jobs" / "k1.json").write_text(json.dumps(record))
+    out = tmp_path / "published"
+    publish(results, out, work=work)
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["hosts"][here["id"]]["isa"] == here["isa"]
+    by_run = {r["run_id"]: r["hosts"] for r in prov["runs"]}
+    assert by_run[run_id] == {"train": [here["id"]], "eval": [here["id"]]}
+    assert {tuple(h["train"]) for r, h in by_run.items() if r != run_id} == {(UNKNOWN,)}
+    assert prov["artifacts"][0]["hashes"]["checkpoint weights"] == "a2532eb35cd976b4"
+    page = (out / "PROVENANCE.md").read_text()
+    assert f"| `{here['id']}` | `{here['id']}` |" in page  # trained on, evaluated on
+    assert "## Host classes" in page and f"| `{here['id']}` | {here['vendor']}" in page
+    assert (f"| train/default/s0 | `k1` | {here['id']} | checkpoint weights | "
+            "`a2532eb35cd976b4` |") in page  # fmt: skip
+    assert str(tmp_path) not in page
