@@ -8,8 +8,11 @@ GRID      ?= suites/ablations/arps.yaml
 RESULTS   ?= results
 SEEDS     ?=
 STAMP     := $(VENV)/.installed
+# LeRobot's own environment (docs/policies.md, "LeRobot"): not part of `setup` or `test`.
+LEROBOT_VENV  := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 
-.PHONY: setup setup-system test test-slow lint ablation-table bench clean
+.PHONY: setup setup-system test test-slow lint ablation-table bench clean lerobot-env
 
 setup: setup-system $(STAMP)
 
@@ -38,6 +41,14 @@ ablation-table: setup
 
 bench: setup
 	$(VENV)/bin/perturbation-suite benchmark all
+
+lerobot-env: $(LEROBOT_STAMP)
+
+$(LEROBOT_STAMP): requirements/lerobot.txt
+	test -x $(LEROBOT_VENV)/bin/python || $(PY_SYS) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install -q --upgrade pip
+	$(LEROBOT_VENV)/bin/python -m pip install -q -r requirements/lerobot.txt
+	touch $(LEROBOT_STAMP)
 
 clean:
 	rm -rf $(VENV) *.egg-info
