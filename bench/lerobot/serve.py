@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import inspect
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ from bench.policies.protocol import Observation
 
 Sizes = dict[str, tuple[int, int]]
 MODES = ("step", "chunk")
+_SAMPLING = threading.Lock()  # one policy at a time holds torch's global generator
 
 
 class LeRobotPolicy:
@@ -83,9 +84,7 @@ class LeRobotPolicy:
         self.horizon = horizon or int(getattr(config, "n_action_steps", 1))
         self.name = f"lerobot-{config.type}"
         self._weights_hash = hashlib.sha256(weights.read_bytes()).hexdigest()[:16]
-        self._generator = torch.Generator(device="cpu")
-        takes_noise = "noise" in inspect.signature(self.policy.select_action).parameters
-        self._noise_shape = (1, config.horizon, len(F.ACTION_NAMES)) if takes_noise else None
+        self._rng_state = torch.get_rng_state()
 
     def weights_hash(self) -> str:
         return self._weights_hash
@@ -93,7 +92,7 @@ class LeRobotPolicy:
     def reset(self, task: str, instruction: str, seed: int) -> None:
         """A new episode: LeRobot's queues emptied, the sampling noise seeded by the episode."""
         self.policy.reset()
-        self._generator.manual_seed(int(seed))
+        self._rng_state = self.torch.Generator().manual_seed(int(seed)).get_state()
 
     def act(self, obs: Observation) -> np.ndarray:
         torch = self.torch
@@ -103,15 +102,16 @@ class LeRobotPolicy:
         ).items():
             batch[key] = value if key == F.TASK else torch.from_numpy(value)
         batch = self.preprocess(batch)
-        with torch.inference_mode():
+        # Diffusion Policy samples from torch's global generator (its prior and every DDPM
+        # step): each policy keeps its own generator state, seeded by the episode, and runs
+        # with it under a lock, so concurrent connections neither share nor reorder draws.
+        with _SAMPLING, torch.random.fork_rng(devices=[]), torch.inference_mode():
+            torch.set_rng_state(self._rng_state)
             if self.mode == "step":
-                extra = {}
-                if self._noise_shape is not None:  # Diffusion: noise of this episode's seed
-                    noise = torch.randn(self._noise_shape, generator=self._generator)
-                    extra["noise"] = noise.to(self.device)
-                actions = self.policy.select_action(batch, **extra)
+                actions = self.policy.select_action(batch)
             else:
                 actions = self.policy.predict_action_chunk(batch)
+            self._rng_state = torch.get_rng_state()
         actions = self.postprocess(actions)
         horizon = 1 if self.mode == "step" else self.horizon
         return F.action_chunk(actions.detach().cpu().float().numpy(), horizon)

@@ -126,8 +126,12 @@ class PolicyServer:
         self._idle: list[Policy] = [first]
         self._lock = threading.Lock()
         try:
+            # No keepalive pings, as the client sends none (bench/policies/remote.py): a client
+            # busy building or stepping its simulator, on a loaded machine, misses a ping's
+            # 20 s deadline and would lose its connection mid-episode; a dead client is still
+            # seen when a reply cannot be sent, and a dead server by the client's timeout.
             self._server = serve(self._handle, host, port, compression=None, max_size=None,
-                                 process_request=_health_check)  # fmt: skip
+                                 ping_interval=None, process_request=_health_check)  # fmt: skip
         except OSError as err:
             raise UserError(f"cannot listen on {host}:{port}: {err.strerror or err}") from None
 
