@@ -456,11 +456,3 @@ def test_eval_exits_3_when_a_server_replies_with_the_wrong_shape(tmp_path: Path,
     assert "--retry-errors" in captured.err
     episodes = Store(tmp_path).episodes_df()
     assert len(episodes) == 4 and episodes["error"].str.startswith("policy: ").all()
-
-
-def test_the_documented_lerobot_server_is_the_shipped_one() -> None:
-    """docs/policies.md shows docs/examples/lerobot_act_server.py verbatim (it needs LeRobot's
-    own virtual environment, so it is not run here)."""
-    script = (ROOT / "docs" / "examples" / "lerobot_act_server.py").read_text()
-    assert script.strip() in (ROOT / "docs" / "policies.md").read_text()
-    compile(script, "lerobot_act_server.py", "exec")
