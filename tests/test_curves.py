@@ -60,7 +60,15 @@ def test_a_folder_without_curves_gets_no_figure_and_a_note(
     assert not (out / FIGURE).exists()
 
 
-@pytest.mark.parametrize("name", ["embedded-default", "bf16-quick", "pullcube-goal-unseen-quick"])
+PUBLISHED = [
+    "embedded-default",
+    "bf16-quick",
+    "pullcube-goal-unseen-quick",
+    "second-task-screen/pick",
+]
+
+
+@pytest.mark.parametrize("name", PUBLISHED)
 def test_the_published_tables_rebuild_byte_for_byte(tmp_path: Path, name: str) -> None:
     folder = REPO / "results" / name
     assert main(["table", "--results", str(folder), "--out", str(tmp_path)]) == 0
