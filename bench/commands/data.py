@@ -1,4 +1,5 @@
-"""`experts` and `collect`: scripted experts and demonstration datasets."""
+"""`experts`, `collect` and `corpus`: scripted experts, demonstration datasets and the
+pretraining corpus."""
 
 from __future__ import annotations
 
@@ -44,6 +45,40 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_progress_option(p)
     p.set_defaults(func=cmd_collect)
 
+    p = sub.add_parser(
+        "corpus",
+        help="record a pretraining corpus of the other tasks (broad teachers)",
+        description="Record video of the built-in tasks the evaluated suite does not hold "
+        "(scripted experts, experts with action noise, exploratory motion) under camera, light, "
+        "table/floor and distractor randomisation kept clear of every level of that suite, "
+        "until the corpus holds the profile's camera frames; writes OUT/meta.json (recipe, "
+        "sizes, content hash, every episode's record). Resumable: reruns record only what is "
+        "missing. Broad teachers (jepa-broad, dino-broad) are pretrained on it "
+        "(docs/teachers.md).",
+    )
+    p.add_argument("out", help="corpus directory")
+    p.add_argument("--profile", default="quick", help="quick, mini or paper (the frame count)")
+    p.add_argument(
+        "--suite",
+        default=None,
+        help="the evaluated suite whose tasks and levels the corpus keeps clear of "
+        "(default suites/quick_push.yaml)",
+    )
+    p.add_argument("--frames", type=int, help="camera frames in place of the profile's")
+    p.add_argument(
+        "--demos",
+        help="demonstrations to size the corpus against: their frame count and the ratio go "
+        "into meta.json",
+    )
+    p.add_argument(
+        "--render-threads",
+        type=int,
+        default=1,
+        help="rasteriser threads of the CPU renderer (LP_NUM_THREADS; default 1: one core)",
+    )
+    add_progress_option(p)
+    p.set_defaults(func=cmd_corpus)
+
 
 def cmd_experts(args: argparse.Namespace) -> int:
     from bench.data.collect import expert_success
@@ -73,6 +108,28 @@ def cmd_collect(args: argparse.Namespace) -> int:
         workers=args.workers,
         tasks=args.task,
         hold_steps=hold,
+        progress=progress(args),
+    )
+    print(report.summary())
+    return 0
+
+
+def cmd_corpus(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from bench.data.corpus import DEFAULT_SUITE, collect_corpus
+    from bench.data.corpus_recipe import recipe_for
+
+    recipe = recipe_for(args.profile)
+    if args.frames is not None:
+        recipe = replace(recipe, frames=args.frames)
+    report = collect_corpus(
+        args.out,
+        args.profile,
+        args.suite or DEFAULT_SUITE,
+        recipe=recipe,
+        demos=args.demos,
+        render_threads=args.render_threads,
         progress=progress(args),
     )
     print(report.summary())

@@ -15,6 +15,10 @@ EVAL_CATEGORIES = (IN_DOMAIN, *CATEGORIES)
 """What an evaluation may be restricted to (`--category`, a grid's `categories`)."""
 SCENE_CATEGORIES = ("camera", "light", "background", "layout")
 """Categories whose variants rebuild the ManiSkill scene (a reconfigure), not only its state."""
+COMPOSITE = "composite"
+"""The category of a scene that sets several scene categories at once (its params: category ->
+that category's resolved params), as the pretraining corpus does (`bench.data.corpus`); no
+suite level is composite."""
 APPEARANCE_CATEGORIES = ("light", "background")
 """Scene categories that change only how the scene looks: one simulator state can be rendered
 both clean and perturbed (the invariance analysis compares the two)."""

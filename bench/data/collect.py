@@ -65,26 +65,31 @@ class CollectReport:
         return "; ".join(parts) + f" in {self.seconds:.1f}s"
 
 
-class _Recorder:
+class Recorder:
     """Observer that keeps every frame, proprio and action of an episode."""
 
     every_frame = True
 
-    def __init__(self) -> None:
-        self.frames: dict[str, list[np.ndarray]] = {
-            "third_person": [],
-            "wrist": [],
-            "third_person_depth": [],
-        }
+    def __init__(self, depth: bool = True) -> None:
+        views = ("third_person", "wrist", *(("third_person_depth",) if depth else ()))
+        self.frames: dict[str, list[np.ndarray]] = {view: [] for view in views}
         self.proprio: list[np.ndarray] = []
         self.ee_pos: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
+        self.poses: dict[str, list[np.ndarray]] = {"obj_pose": [], "goal_pose": []}
 
     def _keep(self, obs: Observation) -> None:
         for key in self.frames:
             self.frames[key].append(obs.images[key])
         self.proprio.append(obs.proprio)
-        self.ee_pos.append(obs.privileged["tcp_pos"].astype(np.float32))
+        state = obs.privileged
+        self.ee_pos.append(state["tcp_pos"].astype(np.float32))
+        # The object's and the goal's poses (position, wxyz quaternion), for probes of what a
+        # representation reads of the scene; never an input of a policy.
+        for name, part in (("obj_pose", "obj"), ("goal_pose", "goal")):
+            if f"{part}_pos" in state:
+                pose = np.concatenate([state[f"{part}_pos"], state[f"{part}_quat"]])
+                self.poses[name].append(pose.astype(np.float32))
 
     def on_query(self, step: int, obs: Observation, chunk: np.ndarray, policy: Any) -> None:
         if step == 0:
@@ -131,7 +136,7 @@ def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
         {},
         suite.tasks[task].instruction,
     )
-    rec = _Recorder()
+    rec = Recorder()
     outcome = run_episode(env, ExpertPolicy(), variant, replan=1, observer=rec)
     if not outcome.success:
         return task, seed, None
@@ -154,7 +159,7 @@ def _record(task: str, seed: int, out_dir: str) -> tuple[str, int, str | None]:
     return task, seed, str(tmp)
 
 
-def _hold(env: Any, rec: _Recorder, control_mode: str, steps: int) -> bool:
+def _hold(env: Any, rec: Recorder, control_mode: str, steps: int) -> bool:
     """Records `steps` more steps of holding still after the first success; whether the task
     still counts as solved at the end."""
     if steps <= 0:
@@ -180,7 +185,7 @@ def hold_action(control_mode: str, last: np.ndarray) -> np.ndarray:
     return np.array(last, copy=True)
 
 
-def write_episode(path: Path, rec: _Recorder, **attrs: Any) -> None:
+def write_episode(path: Path, rec: Recorder, **attrs: Any) -> None:
     """Writes one episode (chunked, gzip-compressed uint8 images)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with h5py.File(path, "w") as f:
@@ -196,7 +201,10 @@ def write_episode(path: Path, rec: _Recorder, **attrs: Any) -> None:
         f.create_dataset("proprio", data=np.stack(rec.proprio))
         f.create_dataset("ee_pos", data=np.stack(rec.ee_pos))
         f.create_dataset("actions", data=np.stack(rec.actions))
-        f.attrs.update({**attrs, "success": True, "format_version": FORMAT_VERSION})
+        for name, poses in rec.poses.items():
+            if poses:
+                f.create_dataset(f"privileged/{name}", data=np.stack(poses))
+        f.attrs.update({"success": True, **attrs, "format_version": FORMAT_VERSION})
 
 
 def collect(

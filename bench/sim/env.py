@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from bench.core.errors import ConfigError, UserError
-from bench.core.vocabulary import SCENE_CATEGORIES, VIEWS
+from bench.core.vocabulary import COMPOSITE, SCENE_CATEGORIES, VIEWS
 from bench.policies.protocol import Observation
 from bench.sim.perturb.noise import corrupt
 from bench.sim.perturb.scene import perturbable
@@ -225,7 +225,7 @@ class SuiteEnv:
 
 def _scene_key(variant: Variant) -> str:
     """What the built scene depends on: scene-level categories and their parameters."""
-    if variant.category not in SCENE_CATEGORIES:
+    if variant.category not in (*SCENE_CATEGORIES, COMPOSITE):
         return "clean"
     return json.dumps([variant.category, variant.params], sort_keys=True)
 

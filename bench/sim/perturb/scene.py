@@ -10,7 +10,8 @@ its resolved parameters) at load and at episode initialisation:
   distractor primitives placed without overlapping task objects or the goal.
 - robot: an offset of given norm added to the initial arm joints, within joint limits.
 Scene-level changes (camera, light, background, distractors) take effect on a reconfigure; the
-episode-level ones (displacement, robot offset) on every reset.
+episode-level ones (displacement, robot offset) on every reset. A `composite` perturbation
+(`bench.core.vocabulary.COMPOSITE`: params keyed by category) applies several at once.
 
 Which actors are the object, the goal and the other task actors comes from the env's
 `task_adapter` (bench.tasks), so every category works on any registered task.
@@ -27,6 +28,7 @@ from mani_skill.utils import sapien_utils
 from mani_skill.utils.building import actors
 from mani_skill.utils.structs.pose import Pose
 
+from bench.core.vocabulary import COMPOSITE
 from bench.sim.perturb.textures import make_texture
 from bench.sim.robot import ROBOT_UID, boxed_wristcam_agent
 from bench.tasks import TaskAdapter
@@ -103,6 +105,8 @@ def perturbable(task_cls: type) -> type:
 
         def _params(self, category: str) -> dict[str, Any]:
             p = self.perturbation
+            if p.get("category") == COMPOSITE:  # several categories at once (the corpus)
+                return p.get("params", {}).get(category, {})
             return p.get("params", {}) if p.get("category") == category else {}
 
     Perturbable.__name__ = f"Perturbable{task_cls.__name__}"
