@@ -15,7 +15,12 @@ Probes per teacher:
 - spatial concentration: each position's T_t -> actions (ranked by validation R^2), then the
   top-m positions concatenated, m = 1, 2, 4, ..., 128;
 - shuffled pairing: action readability with the pairs shuffled within each split (sanity:
-  R^2 collapses to <= 0).
+  R^2 collapses to <= 0);
+- scene readability: the full field T_t -> the manipulated object's position and the goal's
+  (world xyz at t, from the episodes' `privileged/obj_pose` and `privileged/goal_pose`);
+- field invariance (`bench.analysis.field_invariance`, with a suite): how far the field of one
+  simulator state moves under each camera, light and background level, relative to the distance
+  between scenes.
 
 Teacher `none` is the parameter-free `pixels` field (4 x 4 RGB cells in the same layout).
 """
@@ -55,6 +60,7 @@ class Samples:
         split: "train" / "val" / "test" of each sample (by episode).
         actions: float32 [n, 32 * A], the action chunk at t, flattened.
         available: how many (episode, t) the dataset has (samples are drawn from these).
+        positions: the object's and the goal's position at t (None without recorded poses).
     """
 
     keys: list[str]
@@ -62,6 +68,8 @@ class Samples:
     split: np.ndarray
     actions: np.ndarray
     available: int
+    positions: dict[str, np.ndarray] | None = None
+    """"object" / "goal" -> float32 [n, 3] world position at t, where every episode records it"""
 
     def mask(self, name: str) -> np.ndarray:
         return self.split == name
@@ -96,7 +104,31 @@ def draw_samples(data_dir: Path, count: int = SAMPLES, seed: int = 0) -> Samples
         split=np.array([splits[k] for k, _ in chosen]),
         actions=np.stack([action_chunk(actions[k], t) for k, t in chosen]),
         available=len(pairs),
+        positions=_positions(files, chosen),
     )
+
+
+POSE_TARGETS = {"object": "privileged/obj_pose", "goal": "privileged/goal_pose"}
+
+
+def _positions(files: list[Path], chosen: list[tuple[str, int]]) -> dict[str, np.ndarray] | None:
+    """The object's and goal's world xyz at each sample's t, for the targets every episode
+    records (datasets collected before poses were recorded have none: None)."""
+    import h5py
+
+    poses: dict[str, dict[str, np.ndarray]] = {name: {} for name in POSE_TARGETS}
+    for path in files:
+        with h5py.File(path, "r") as f:
+            for name, field in POSE_TARGETS.items():
+                if field in f:
+                    poses[name][episode_key(path)] = f[field][:, :3]
+    keys = {k for k, _ in chosen}
+    out = {
+        name: np.stack([by_key[k][t] for k, t in chosen]).astype(np.float32)
+        for name, by_key in poses.items()
+        if keys <= set(by_key)
+    }
+    return out or None
 
 
 def load_features(cache: TeacherCache, samples: Samples) -> dict[str, np.ndarray]:
@@ -197,6 +229,9 @@ def probe_teacher(
         shuffle_pairs(actions, samples.split, seed),
         ACTION_GRID,
     )
+    for name, target in (samples.positions or {}).items():
+        add("scene_readability", f"T_t -> {name} position", feats["present"].reshape(n, -1),
+            target, FEATURE_GRID)  # fmt: skip
     curves = {
         "position_r2": np.array([r.r2_test for r in per_position]),
         "position_rank": ranking,
@@ -242,18 +277,26 @@ def diagnose(
     samples: int = SAMPLES,
     profile: str = "quick",
     progress: bool = True,
+    corpus: str | Path | None = None,
+    suite: str | Path | None = None,
+    scenes: int = 0,
+    warmup_steps: int = 12,
 ) -> pd.DataFrame:
-    """Runs every probe for every teacher (building missing caches) and writes
-    diagnostics.csv, diagnostics.md and four PNG plots to `out_dir` (default DIR/diagnostics)."""
+    """Runs every probe for every teacher (building missing caches; broad teachers from
+    `corpus`) and writes diagnostics.csv, diagnostics.md and the PNG plots to `out_dir`
+    (default DIR/diagnostics). With `scenes` > 0, also the field invariance under the camera,
+    light and background levels of `suite` (default: the suite the dataset was collected on):
+    field_invariance.csv and a section of diagnostics.md."""
     if not teachers:
         raise UserError("--teachers: expected a comma-separated list, e.g. jepa-mini,dino-mini")
     data_dir = Path(data_dir)
     out = Path(out_dir) if out_dir else data_dir / "diagnostics"
+    suite_obj = _invariance_suite(data_dir, suite) if scenes > 0 else None
     drawn = draw_samples(data_dir, samples)
     rows, curves = [], {}
     for teacher in teachers:
         field = NONE_FIELD if teacher == "none" else teacher
-        build_cache(field, data_dir, profile, progress=progress)
+        build_cache(field, data_dir, profile, progress=progress, corpus=corpus)
         feats = load_features(TeacherCache.open(data_dir, field), drawn)
         teacher_rows, curves[teacher] = probe_teacher(feats, drawn)
         dim = feats["present"].shape[-1]
@@ -303,14 +346,60 @@ def diagnose(
         )
     notes.append(
         "published_r2: the ARPS report's figure on LIBERO for the teacher this one is or "
-        "stands in for (mini teachers -> their namesakes); not measured here"
+        "stands in for (offline teachers -> their namesakes); not measured here"
     )
-    write_report(table, curves, notes, out)
+    if drawn.positions is None:
+        notes.append("scene readability: not run, the episodes record no object or goal pose "
+                     "(collected before poses were recorded: collect them again)")  # fmt: skip
+    invariance = None
+    if suite_obj is not None:
+        invariance = field_invariance(teachers, data_dir, suite_obj, scenes, warmup_steps, progress)
+        notes.append(
+            f"field invariance: {scenes} in-domain scenes per task of {suite_obj.path}, the "
+            f"expert's first {warmup_steps} steps, the clip of the last step rendered clean, "
+            "under each camera, light and background level and clean after a rebuild; cosine "
+            "distance of the z-scored field to the clean one / mean between clean scenes"
+        )
+    write_report(table, curves, notes, out, invariance)
     if progress:
         for note in notes[:2]:
             print(f"diagnose: {note}", file=sys.stderr)
         print(f"diagnose: wrote {out}/diagnostics.csv, diagnostics.md and plots", file=sys.stderr)
     return table
+
+
+def _invariance_suite(data_dir: Path, suite: str | Path | None):
+    """The suite of the field invariance: `suite`, else the one meta.json names."""
+    from bench.suite import load_suite
+
+    if suite is None:
+        recorded = load_meta(data_dir).get("suite")
+        if not recorded or not Path(recorded).is_file():
+            raise UserError(
+                f"{data_dir}/meta.json: suite {recorded!r} is not a file here: give the suite "
+                "of the field invariance with --suite SUITE (or --scenes 0 to skip it)"
+            )
+        suite = recorded
+    return load_suite(suite)
+
+
+def field_invariance(teachers, data_dir, suite, scenes, warmup, progress) -> pd.DataFrame:
+    """The field invariance of every teacher on one set of rendered looks."""
+    from bench.analysis import field_invariance as fi
+    from bench.teachers.registry import load_teacher
+
+    echo = (lambda m: print(m, file=sys.stderr)) if progress else None
+    views = fi.render_views(suite, scenes, warmup, echo)
+    rows = []
+    for teacher in teachers:
+        field = NONE_FIELD if teacher == "none" else teacher
+        cache = TeacherCache.open(data_dir, field)
+        adapter = load_teacher(field, data_dir, cache.manifest.get("weights"), "cpu")
+        mean = np.asarray(cache.manifest["mean"], np.float32)
+        std = np.asarray(cache.manifest["std"], np.float32)
+        fields = fi.view_fields(adapter, views, mean, std)
+        rows += fi.field_rows(teacher, views, fields)
+    return pd.DataFrame(rows)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -411,13 +500,42 @@ def _plots(table: pd.DataFrame, curves: dict[str, dict[str, np.ndarray]], out: P
     plt.close(fig)
 
 
-def write_report(table: pd.DataFrame, curves: dict, notes: list[str], out: Path) -> None:
-    """diagnostics.csv, diagnostics.md and the four plots, each written whole or not at all."""
+def _invariance_markdown(invariance: pd.DataFrame) -> str:
+    """Teacher x (category, level) pivot of the normalised field distance."""
+    moved = invariance[invariance["metric"] == "normalised_distance"]
+    pivot = moved.pivot_table(index=["category", "condition"], columns="policy", values="value",
+                              sort=False)  # fmt: skip
+    between = invariance[invariance["metric"] == "between_scene_distance"].set_index("policy")
+    cols = list(pivot.columns)
+    lines = ["", "## Field invariance", "",
+             "Clean-vs-perturbed cosine distance of the field / mean distance between clean "
+             "scenes (1.0: the level moves the field as far as another episode does).", "",
+             "| category | level | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for (category, condition), values in pivot.iterrows():
+        cells = " | ".join(f"{values[c]:.3f}" for c in cols)
+        lines.append(f"| {category} | {condition} | {cells} |")
+    scale = " | ".join(f"{between.loc[c, 'value']:.4f}" for c in cols)
+    lines.append(f"| between scenes | (cosine distance) | {scale} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(
+    table: pd.DataFrame, curves: dict, notes: list[str], out: Path,
+    invariance: pd.DataFrame | None = None,
+) -> None:  # fmt: skip
+    """diagnostics.csv, diagnostics.md, the four plots and, with `invariance`,
+    field_invariance.csv; each written whole or not at all."""
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / "diagnostics.csv.tmp"
     table.to_csv(tmp, index=False)
     tmp.replace(out / "diagnostics.csv")
+    text = _markdown(table, notes)
+    if invariance is not None and len(invariance):
+        tmp = out / "field_invariance.csv.tmp"
+        invariance.to_csv(tmp, index=False)
+        tmp.replace(out / "field_invariance.csv")
+        text += _invariance_markdown(invariance)
     tmp = out / "diagnostics.md.tmp"
-    tmp.write_text(_markdown(table, notes))
+    tmp.write_text(text)
     tmp.replace(out / "diagnostics.md")
     _plots(table, curves, out)

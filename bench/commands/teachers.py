@@ -6,21 +6,35 @@ import argparse
 
 from bench.commands import add_progress_option, progress
 from bench.core.devices import add_device_option
+from bench.core.vocabulary import OFFLINE_TEACHERS
 
-TEACHER_HELP = "vjepa2, dinov2, vggt (published), jepa-mini, dino-mini, geom-mini (offline), pixels"
+TEACHER_HELP = (
+    "vjepa2, dinov2, vggt (published), jepa-mini, dino-mini, geom-mini (offline, on the demos), "
+    "jepa-broad, dino-broad (offline, on a corpus: --corpus), pixels"
+)
+CORPUS_HELP = (
+    "pretraining corpus of the broad teachers (jepa-broad, dino-broad): their weights are "
+    "CORPUS/teachers/NAME/, pretrained there first when missing"
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "teacher-train",
-        help="train an offline mini teacher on a dataset's frames",
+        help="train an offline teacher on a dataset's or a corpus's frames",
         description="Train jepa-mini, dino-mini or geom-mini on the demonstration frames of a "
-        "dataset and save model.safetensors + config.json (default DIR/teachers/NAME/). "
-        "Resumable: an interrupted run continues from its last training state.",
+        "dataset, or jepa-broad or dino-broad on a pretraining corpus (`perturbation-suite "
+        "corpus`), and save model.safetensors + config.json (default DIR/teachers/NAME/; a broad "
+        "teacher's config.json records the corpus's hash and recipe). Resumable: an interrupted "
+        "run continues from its last training state.",
     )
-    p.add_argument("name", choices=("jepa-mini", "dino-mini", "geom-mini"), help="mini teacher")
-    p.add_argument("--data", required=True, help="dataset directory")
-    p.add_argument("--profile", default="quick", help="quick (<= 2 min), mini (<= 15 min), paper")
+    p.add_argument("name", choices=OFFLINE_TEACHERS, help="offline teacher")
+    p.add_argument("--data", required=True, help="dataset directory (a corpus for *-broad)")
+    p.add_argument(
+        "--profile",
+        default="quick",
+        help="quick, mini or paper (docs/teachers.md: steps and network per profile)",
+    )
     p.add_argument("--out", help="output directory (default DIR/teachers/NAME)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     add_device_option(p)
@@ -46,6 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="weights directory (published teachers: else "
         "ARPS_<NAME>_WEIGHTS or the Hugging Face cache)",
     )
+    p.add_argument("--corpus", help=CORPUS_HELP)
     add_device_option(p)
     p.add_argument("--batch-size", type=int, default=32, help="clips per forward pass")
     p.add_argument("--threads", type=int, help="torch CPU threads")
@@ -65,6 +80,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output directory (default DIR/diagnostics)")
     p.add_argument("--samples", type=int, default=2048, help="probe samples (protocol: 2048)")
     p.add_argument("--profile", default="quick", help="profile for missing mini teachers")
+    p.add_argument("--corpus", help=CORPUS_HELP)
+    p.add_argument(
+        "--suite",
+        help="suite whose camera, light and background levels the field invariance renders "
+        "(default: the suite the dataset was collected on, from meta.json)",
+    )
+    p.add_argument(
+        "--scenes",
+        type=int,
+        default=8,
+        help="in-domain scenes per task of the field invariance (0: skip it)",
+    )
+    p.add_argument(
+        "--warmup-steps",
+        type=int,
+        default=12,
+        help="expert steps before the invariance's saved state (its clip covers the last 12)",
+    )
     add_progress_option(p)
     p.set_defaults(func=cmd_diagnose)
 
@@ -97,6 +130,7 @@ def cmd_cache(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         threads=args.threads,
         progress=progress(args),
+        corpus=args.corpus,
     )
     print(root)
     return 0
@@ -107,7 +141,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
     teachers = [t.strip() for t in args.teachers.split(",") if t.strip()]
     table = diagnose(teachers, args.data, args.out, samples=args.samples, profile=args.profile,
-                     progress=progress(args))  # fmt: skip
+                     progress=progress(args), corpus=args.corpus, suite=args.suite,
+                     scenes=args.scenes, warmup_steps=args.warmup_steps)  # fmt: skip
     shown = table[["teacher", "probe", "inputs", "r2_test", "lambda", "published_r2"]]
     print(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return 0

@@ -43,11 +43,16 @@ NO_TEACHER = "none"
 """The teacher value of a policy without state supervision."""
 MINI_TEACHERS = ("jepa-mini", "dino-mini", "geom-mini")
 """Offline teachers trained here on the suite's own demonstrations (`teacher-train`)."""
+BROAD_TEACHERS = ("jepa-broad", "dino-broad")
+"""Offline teachers of the mini shapes pretrained here on a corpus of the other tasks
+(`corpus`, then `teacher-train NAME --data CORPUS`), cached on the suite's demonstrations."""
+OFFLINE_TEACHERS = (*MINI_TEACHERS, *BROAD_TEACHERS)
+"""Every teacher trained here (a `teacher` job before its cache)."""
 PRETRAINED_TEACHERS = ("vjepa2", "dinov2", "vggt")
 """Published teachers, loaded from local weights (they cannot be trained here)."""
 BASELINE_TEACHERS = ("pixels",)
 """Parameter-free fields (pooled pixels), the floor of the diagnostics."""
-TEACHERS = (*PRETRAINED_TEACHERS, *MINI_TEACHERS, *BASELINE_TEACHERS)
+TEACHERS = (*PRETRAINED_TEACHERS, *MINI_TEACHERS, *BROAD_TEACHERS, *BASELINE_TEACHERS)
 """Every teacher a field can be cached for."""
 
 # -- model switches -----------------------------------------------------------------------------

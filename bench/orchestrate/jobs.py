@@ -1,9 +1,11 @@
 """The job graph of an ablation grid: which jobs exist, what each depends on, and whether its
 output already exists.
 
-A grid expands into five kinds of job: `collect` (scripted-expert demonstrations), `teacher`
-(train an offline teacher on them), `cache` (the teacher's field cache), `train` (one row at one
-seed) and `eval` (one trained row, or an untrained reference, on the suite). Every job is keyed
+A grid expands into six kinds of job: `collect` (scripted-expert demonstrations), `corpus` (the
+pretraining corpus of the broad teachers, kept clear of the suite), `teacher` (train an offline
+teacher on the demonstrations, or a broad one on the corpus), `cache` (the teacher's field cache
+on the demonstrations), `train` (one row at one seed) and `eval` (one trained row, or an untrained
+reference, on the suite). Every job is keyed
 by a hash of its resolved inputs, chained through its dependencies' keys: the suite, the
 demonstration count, the resolved training configuration, the evaluation options and the source
 code of the part that runs it. Changing one axis value therefore changes the keys of exactly the
@@ -27,11 +29,11 @@ from typing import Any, Protocol
 
 from bench.core.errors import ConfigError, UserError
 from bench.core.files import atomic_write_text, canonical_json
-from bench.core.vocabulary import MINI_TEACHERS
+from bench.core.vocabulary import BROAD_TEACHERS, MINI_TEACHERS
 from bench.orchestrate.grid import SWITCHES, Grid, Row
 from bench.tracking.base import TrackingOptions, WandbSettings
 
-KINDS = ("collect", "teacher", "cache", "train", "eval")
+KINDS = ("collect", "corpus", "teacher", "cache", "train", "eval")
 KEY_CHARS = 16  # hex characters of a job key (64 bits)
 
 
@@ -268,6 +270,10 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
         graph.add(_collect_job(s, suite_hash, backend)) if any(r.trained for r in rows) else None
     )
     caches: dict[str, Job] = {}
+    corpus = (
+        graph.add(_corpus_job(s, suite_hash, backend))
+        if any(r.teacher in BROAD_TEACHERS for r in rows) else None
+    )  # fmt: skip
     for row in rows:
         if not row.trained:
             ev = graph.add(_eval_job(s, row, None, None, suite_hash, backend))
@@ -275,7 +281,7 @@ def build_graph(s: PlanSettings, backend: Backend) -> JobGraph:
             continue
         assert collect is not None
         if row.teacher != "none" and row.teacher not in caches:
-            caches[row.teacher] = _teacher_jobs(s, graph, collect, row.teacher, backend)
+            caches[row.teacher] = _teacher_jobs(s, graph, collect, row.teacher, backend, corpus)
         for seed in s.seeds or grid.seeds_for(s.profile):
             train = graph.add(_train_job(s, row, seed, collect, caches.get(row.teacher), backend))
             ev = graph.add(_eval_job(s, row, seed, train, suite_hash, backend))
@@ -298,16 +304,50 @@ def _collect_job(s: PlanSettings, suite_hash: str, backend: Backend) -> Job:
     )  # fmt: skip
 
 
+def _corpus_job(s: PlanSettings, suite_hash: str, backend: Backend) -> Job:
+    """The pretraining corpus of the run's profile, kept clear of the grid's suite. Its key
+    hashes the recipe (counts, sources and every sampled range), the suite and the code."""
+    from bench.data.corpus_recipe import recipe_for
+
+    try:
+        recipe = recipe_for(s.profile)
+    except UserError as err:
+        raise ConfigError(str(s.grid.path), "profile", str(err)) from None
+    inputs = {"recipe": recipe.to_dict(), "recipe_hash": recipe.hash(), "suite": suite_hash,
+              "code": backend.code_version("corpus")}  # fmt: skip
+    key = job_key("corpus", inputs)
+    out = s.layout.work / "corpus" / f"{s.suite.stem}_{s.profile}-{key}"
+    return Job(
+        key=key, kind="corpus", slot="corpus", label=f"corpus {s.profile}", inputs=inputs,
+        deps=(), output=str(out), ledger_dir=str(s.layout.work_ledger.dir),
+        params={"suite": str(s.suite.resolve()), "profile": s.profile, "out_dir": str(out)},
+    )  # fmt: skip
+
+
 def _teacher_jobs(
-    s: PlanSettings, graph: JobGraph, collect: Job, teacher: str, backend: Backend
-) -> Job:
-    """The cache job of a teacher, after the job that trains it when it is an offline one."""
+    s: PlanSettings, graph: JobGraph, collect: Job, teacher: str, backend: Backend,
+    corpus: Job | None = None,
+) -> Job:  # fmt: skip
+    """The cache job of a teacher, after the job that trains it when it is an offline one (on
+    the demonstrations, or on the corpus for a broad teacher)."""
     deps, trained_by = (collect.key,), None
     data_dir = collect.output
     ledger = str(s.layout.work_ledger.dir)
     common = {"teacher": teacher, "data_dir": data_dir, "profile": s.profile,
               "threads": s.threads, "device": s.device}  # fmt: skip
-    if teacher in MINI_TEACHERS:
+    if teacher in BROAD_TEACHERS:
+        assert corpus is not None
+        inputs = {"corpus": corpus.key, "teacher": teacher, "profile": s.profile,
+                  "code": backend.code_version("teacher")}  # fmt: skip
+        key = job_key("teacher", inputs)
+        graph.add(Job(
+            key=key, kind="teacher", slot=f"teacher/{teacher}", label=f"teacher {teacher}",
+            inputs=inputs, params={**common, "data_dir": corpus.output}, deps=(corpus.key,),
+            output=corpus.output, ledger_dir=ledger, cpus=s.threads, gpus=s.gpus_per_train,
+        ))  # fmt: skip
+        deps, trained_by = (collect.key, key), key
+        common["corpus"] = corpus.output
+    elif teacher in MINI_TEACHERS:
         inputs = {"data": collect.key, "teacher": teacher, "profile": s.profile,
                   "code": backend.code_version("teacher")}  # fmt: skip
         key = job_key("teacher", inputs)
@@ -369,7 +409,8 @@ def _eval_job(
     suffix = "" if seed is None else f" s{seed}"
     config = {
         "axis": row.axis, "row": row.name, "seed": seed, "profile": s.profile,
-        "overrides": row.overrides, "report_row": row.report_row, "grid": s.grid.path.name,
+        "overrides": row.overrides, "report_row": row.report_row, "teacher": row.teacher,
+        "grid": s.grid.path.name,
         "train_config_hash": train.params["config_hash"] if train else None, "job": key,
     }  # fmt: skip
     return Job(

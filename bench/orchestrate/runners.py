@@ -21,6 +21,8 @@ from bench.tracking.base import TrackingOptions
 CODE: dict[str, tuple[str, ...]] = {
     "collect": ("bench/core", "bench/suite.py", "bench/tasks", "bench/sim", "bench/data",
                 "bench/policies/protocol.py"),
+    "corpus": ("bench/core", "bench/suite.py", "bench/tasks", "bench/sim", "bench/data",
+               "bench/policies/protocol.py", "bench/policies/expert.py"),
     "teacher": ("bench/core", "bench/data", "bench/teachers", "models/teachers"),
     "cache": ("bench/core", "bench/data", "bench/teachers", "models/teachers"),
     "train": ("bench/core", "bench/data", "bench/training", "models"),
@@ -29,6 +31,7 @@ CODE: dict[str, tuple[str, ...]] = {
 }  # fmt: skip
 LIBRARIES: dict[str, tuple[str, ...]] = {
     "collect": ("mani-skill", "sapien"),
+    "corpus": ("mani-skill", "sapien"),
     "teacher": ("torch",),
     "cache": ("torch",),
     "train": ("torch",),
@@ -71,16 +74,16 @@ class HarnessBackend:
 
     def probe(self, job: Job) -> Probe:
         return {
-            "collect": _probe_collect, "teacher": _probe_recorded, "cache": _probe_recorded,
-            "train": _probe_train, "eval": _probe_eval,
+            "collect": _probe_collect, "corpus": _probe_corpus, "teacher": _probe_recorded,
+            "cache": _probe_recorded, "train": _probe_train, "eval": _probe_eval,
         }[job.kind](job)  # fmt: skip
 
     # -- work ---------------------------------------------------------------------------------
 
     def run(self, job: Job) -> dict[str, Any]:
         return {
-            "collect": _run_collect, "teacher": _run_teacher, "cache": _run_cache,
-            "train": _run_train, "eval": _run_eval,
+            "collect": _run_collect, "corpus": _run_corpus, "teacher": _run_teacher,
+            "cache": _run_cache, "train": _run_train, "eval": _run_eval,
         }[job.kind](job.params)  # fmt: skip
 
 
@@ -91,6 +94,17 @@ def _probe_collect(job: Job) -> Probe:
     episodes = sum(1 for _ in out.rglob("ep_*.h5")) if out.is_dir() else 0
     if episodes:
         return Probe("partial", f"{episodes} episodes in {out}")
+    return Probe("missing")
+
+
+def _probe_corpus(job: Job) -> Probe:
+    out = Path(job.output)
+    meta = out / "meta.json"
+    if meta.is_file() and json.loads(meta.read_text()).get("complete"):
+        return Probe("done", str(out))
+    episodes = sum(1 for _ in out.glob("*/ep_*.h5")) if out.is_dir() else 0
+    if episodes:
+        return Probe("partial", f"{episodes} corpus episodes in {out}")
     return Probe("missing")
 
 
@@ -157,6 +171,13 @@ def _run_collect(p: dict[str, Any]) -> dict[str, Any]:
     return {"path": p["out_dir"]}
 
 
+def _run_corpus(p: dict[str, Any]) -> dict[str, Any]:
+    from bench.data.corpus import collect_corpus
+
+    collect_corpus(Path(p["out_dir"]), p["profile"], Path(p["suite"]), progress=True)
+    return {"path": p["out_dir"]}
+
+
 def _run_teacher(p: dict[str, Any]) -> dict[str, Any]:
     from bench.teachers import train_teacher
 
@@ -171,7 +192,7 @@ def _run_cache(p: dict[str, Any]) -> dict[str, Any]:
 
     path = build_cache(p["teacher"], Path(p["data_dir"]), profile=p["profile"],
                        device=p.get("device"), threads=int(p["threads"]),
-                       progress=True)  # fmt: skip
+                       progress=True, corpus=p.get("corpus"))  # fmt: skip
     return {"path": str(path)}
 
 

@@ -275,7 +275,7 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 # (their checkpoint is the nearest to an evaluation, and rows added to a grid do not hold back
 # what is half done); then seed by seed, so a grid stopped part-way leaves whole seed sets
 # (every row's seed 0) rather than every seed of the first rows. Ties keep the plan order.
-LAUNCH_ORDER = ("collect", "teacher", "cache", "eval", "train")
+LAUNCH_ORDER = ("collect", "corpus", "teacher", "cache", "eval", "train")
 assert sorted(LAUNCH_ORDER) == sorted(KINDS), "LAUNCH_ORDER ranks every job kind once"
 
 

@@ -10,15 +10,16 @@ the mini teacher's name and maps to the row of the teacher it stands in for:
 
 | our row                              | published row                  |
 |--------------------------------------|--------------------------------|
-| `teacher_jepa-mini`, `teacher_vjepa2`| `default` (V-JEPA2 is the default teacher) |
-| `teacher_dino-mini`, `teacher_dinov2`| `teacher_dinov2`               |
+| `teacher_jepa-mini`, `teacher_jepa-broad`, `teacher_vjepa2` | `default` (V-JEPA2's) |
+| `teacher_dino-mini`, `teacher_dino-broad`, `teacher_dinov2` | `teacher_dinov2` |
 | `teacher_geom-mini`, `teacher_vggt`  | `teacher_vggt`                 |
 | `states_32`, `layer_15`              | `default` (the default's M and layer) |
 | `layer_last`                         | `layer_30` (the last of the report's 30 layers) |
 | `fast_wam`                           | Fast-WAM (LIBERO-Plus Table 3, LIBERO Table 1) |
 | any report ablation name             | itself                         |
 
-Other rows (e.g. `oracle`, the scripted expert) have no published counterpart.
+Other rows (e.g. `oracle`, the scripted expert) have no published counterpart. A grid row's own
+`report_row` (recorded with its evaluations) takes precedence over its name.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ TEACHER_ALIASES = {
     "jepa-mini": "vjepa2",
     "dino-mini": "dinov2",
     "geom-mini": "vggt",
+    "jepa-broad": "vjepa2",
+    "dino-broad": "dinov2",
     "vjepa2": "vjepa2",
     "dinov2": "dinov2",
     "vggt": "vggt",

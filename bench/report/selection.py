@@ -48,7 +48,8 @@ class Selection:
 
     runs: pd.DataFrame
     """One row per run used, grouped by table row in display order, seeds ascending inside a row
-    (no seed first): RUN_COLUMNS, suite_hash, suite_path."""
+    (no seed first): RUN_COLUMNS, suite_hash, suite_path, and `teacher` and `report_row` as the
+    run's config records them (a grid's evaluations do; None where it does not)."""
     rows: pd.DataFrame
     """One row per table row (configuration) in display order: name, axis, n_runs, seeds (text,
     `-` for a run without a seed) and run_ids (text, in the order of `seeds`)."""
@@ -71,6 +72,11 @@ def training_seed(config_json: str | None) -> int | str | None:
     if seed is None or isinstance(seed, int):
         return seed
     return str(seed)
+
+
+def config_value(config_json: str | None, name: str) -> Any:
+    """A field of a run's stored config, or None."""
+    return json.loads(config_json).get(name) if config_json else None
 
 
 def seed_text(seed: Any) -> str:
@@ -227,6 +233,8 @@ def select_runs(
     runs["seed"] = pd.Series([training_seed(c) for c in runs["config_json"]], index=runs.index,
                              dtype=object)  # fmt: skip
     runs["seed_key"] = [repr(seed_sort_key(s)) for s in runs["seed"]]
+    for name in ("teacher", "report_row"):
+        runs[name] = [config_value(c, name) for c in runs["config_json"]]
     if seeds is not None:
         runs, note = _only_seeds(store, runs, seeds)
         notes.append(note)
@@ -248,7 +256,7 @@ def select_runs(
     paths = runs.sort_values("updated_at")["suite_path"].dropna()
     newest_path = paths.iloc[-1] if len(paths) else None  # a run written without a path
     return Selection(
-        runs=runs[[*RUN_COLUMNS, "suite_hash", "suite_path"]],
+        runs=runs[[*RUN_COLUMNS, "suite_hash", "suite_path", "teacher", "report_row"]],
         rows=_rows(runs),
         superseded=superseded,
         suite_hash=chosen,

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from bench.core import stats
+from bench.core.vocabulary import BROAD_TEACHERS
 from bench.report.reference import (
     BASELINE_ROWS,
     REFERENCE_LABEL,
@@ -101,14 +102,39 @@ def report_delta(
     return None if mine is None or base is None else round(mine - base, 1)
 
 
+def _recorded(table: AblationTable, column: str) -> dict[str, str]:
+    """Row name -> the value its runs record in `column` (`teacher`, `report_row`), where any
+    does (evaluations written by a grid)."""
+    if column not in table.runs:
+        return {}
+    known = table.runs.dropna(subset=[column])
+    return {str(n): str(v) for n, v in zip(known["name"], known[column], strict=True)}
+
+
 def _our_rows(table: AblationTable) -> dict[str, str]:
-    """Report row -> our first row that stands in for it (see bench.report.reference)."""
+    """Report row -> our first row that stands in for it: the row's recorded `report_row`, else
+    its name (see bench.report.reference)."""
     out: dict[str, str] = {}
+    recorded = _recorded(table, "report_row")
     for name in table.rows["name"]:
-        key = published_row_name(name)
+        key = recorded.get(name) if recorded.get(name) in ROW_ORDER else published_row_name(name)
         if key is not None and key != DEFAULT_ROW and key not in out:
             out[key] = name
     return out
+
+
+def default_teacher(table: AblationTable) -> str:
+    """The default row's teacher as its runs record it; `jepa-mini` (the grid's default since
+    the first tables) where they record none."""
+    return _recorded(table, "teacher").get(str(table.default_name), "jepa-mini")
+
+
+def _teacher_words(teacher: str) -> str:
+    """`the offline `jepa-mini``, with what a broad teacher was pretrained on."""
+    if teacher in BROAD_TEACHERS:
+        return (f"the offline `{teacher}` (pretrained on a corpus of the other built-in tasks, "
+                "no episode of the evaluated tasks or value of their levels)")  # fmt: skip
+    return f"the offline `{teacher}`"
 
 
 def our_delta(table: AblationTable, name: str, group: str, column: str) -> OurDelta | None:
@@ -164,10 +190,17 @@ def row_limits(table: AblationTable, key: str, name: str | None) -> list[str]:
             f"in place of the pretrained {TEACHER_ALIASES[teacher]}: it tests the mechanism, "
             "not the report's claim about that teacher"
         )
+    if teacher in BROAD_TEACHERS:
+        limits.append(
+            f"`{teacher}` is a small teacher pretrained offline on a corpus of the other "
+            f"built-in tasks (far broader than the demonstrations, far narrower than the "
+            f"report's) in place of the pretrained {TEACHER_ALIASES[teacher]}"
+        )
     if name == "teacher_none":
         limits.append(
-            "no teacher, against a default aligned to the offline `jepa-mini`: it tests whether "
-            "this small teacher's alignment helps, not the report's claim about pretrained V-JEPA2"
+            f"no teacher, against a default aligned to {_teacher_words(default_teacher(table))}"
+            ": it tests whether this small teacher's alignment helps, not the report's claim "
+            "about pretrained V-JEPA2"
         )
     if table.default_name is not None and _same_checkpoint_as_default(table, name):
         limits.append(
@@ -192,8 +225,8 @@ def table_limits(table: AblationTable) -> list[str]:
         out.append("a row with one training seed is compared as a checkpoint (ckpt), which says "
                    "nothing about its configuration")  # fmt: skip
     if "default" in set(table.rows["name"]):
-        out.append("the default's teacher is the offline `jepa-mini` where the report's is the "
-                   "pretrained V-JEPA2")  # fmt: skip
+        out.append(f"the default's teacher is {_teacher_words(default_teacher(table))} where "
+                   "the report's is the pretrained V-JEPA2")  # fmt: skip
     return out
 
 

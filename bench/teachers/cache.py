@@ -32,13 +32,19 @@ import bench
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import UserError
 from bench.core.files import atomic_write, atomic_write_json
-from bench.core.vocabulary import MINI_TEACHERS
+from bench.core.vocabulary import BROAD_TEACHERS, MINI_TEACHERS
 from bench.data.episodes import episode_key
 from bench.data.splits import split_files
 from bench.data.timeline import HORIZON_SAMPLES, sample_indices
 from bench.teachers.episodes import dataset_hash, episode_signature, list_episodes, read_views
 from bench.teachers.fields import episode_field
-from bench.teachers.registry import check_name, fingerprint, load_teacher, mini_dir
+from bench.teachers.registry import (
+    broad_weights,
+    check_name,
+    fingerprint,
+    load_teacher,
+    mini_dir,
+)
 from bench.teachers.training import train_teacher
 
 FIELD_FORMAT = 1  # bump when the field construction changes: every cache is then rebuilt
@@ -97,6 +103,17 @@ def _identity(teacher: str, data_dir: Path, files: list[Path], weights: str | No
         "dataset_hash": dataset_hash(data_dir, files),
         "code_version": field_format(),
     }
+
+
+def teacher_source(teacher: str, weights: str | Path | None) -> dict | None:
+    """What a broad teacher was pretrained on (config.json's `training.corpus`: the corpus's
+    content hash, recipe and sizes), recorded in the cache's manifest; None for other teachers."""
+    if teacher not in BROAD_TEACHERS or weights is None:
+        return None
+    config = Path(weights) / "config.json"
+    if not config.is_file():
+        return None
+    return json.loads(config.read_text()).get("training", {}).get("corpus")
 
 
 def _read_manifest(root: Path) -> dict | None:
@@ -184,6 +201,7 @@ def build_cache(
     batch_size: int = 32,
     threads: int | None = None,
     progress: bool = True,
+    corpus: str | Path | None = None,
 ) -> Path:
     """Computes the teacher's field for every episode and returns the cache directory.
 
@@ -191,7 +209,9 @@ def build_cache(
     teacher's weights or the code version changed; resumes an interrupted build episode by
     episode. A missing mini teacher is first trained at `profile`. `threads` sets torch's CPU
     threads (one per process is fastest when several jobs share the cores). `device` (cpu by
-    default, cuda or auto) runs the teacher, and the training of a missing mini teacher.
+    default, cuda or auto) runs the teacher, and the training of a missing mini teacher. A broad
+    teacher (`jepa-broad`, `dino-broad`) is read from `weights` or CORPUS/teachers/<name>/
+    (`corpus`), pretrained on the corpus first when missing there.
     """
     import torch
 
@@ -207,6 +227,11 @@ def build_cache(
             train_teacher(
                 teacher, data_dir, profile, device=device, threads=threads, progress=progress
             )
+    if teacher in BROAD_TEACHERS:
+        weights = broad_weights(teacher, weights, corpus)
+        if corpus is not None and not (Path(weights) / "model.safetensors").is_file():
+            train_teacher(teacher, corpus, profile, out=weights, device=device, threads=threads,
+                          progress=progress)  # fmt: skip
     root = cache_dir(data_dir, teacher)
     with _locked(root):
         ident = _identity(teacher, data_dir, files, str(weights) if weights else None)
@@ -218,6 +243,7 @@ def build_cache(
         lengths, computed = _compute_episodes(root, files, ident, loader, batch_size, progress)
         _remove_orphans(root, set(lengths))
         manifest = _complete_manifest(root, data_dir, ident, lengths)
+        manifest["teacher_source"] = teacher_source(teacher, weights)
         manifest.update(seconds=round(time.perf_counter() - start, 2), computed=computed,
                         device=device_label(device))  # fmt: skip
         _write_json(root / "manifest.json", manifest)

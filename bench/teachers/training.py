@@ -1,4 +1,5 @@
-"""Training of the mini teachers on a dataset's own demonstration frames (one command each).
+"""Training of the offline teachers: the mini teachers on a dataset's own demonstration frames,
+the broad teachers on a pretraining corpus (`bench.data.corpus`); one command each.
 
 Resumable: a training state is written every `checkpoint_every_s` seconds and picked up by the
 next run with the same arguments; the model files are only replaced when training finishes.
@@ -17,7 +18,7 @@ import torch
 from bench.core.devices import device_label, resolve_device
 from bench.core.errors import UserError
 from bench.core.schedules import cosine_decay, warmup_fraction
-from bench.core.vocabulary import MINI_TEACHERS
+from bench.core.vocabulary import BROAD_TEACHERS, OFFLINE_TEACHERS
 from bench.teachers.bank import load_bank
 from bench.teachers.episodes import dataset_hash
 from bench.teachers.objectives import OBJECTIVES
@@ -65,6 +66,23 @@ PROFILES = {
 }
 
 
+# The broad teachers keep each profile's network (so a cache of either has the same width) and
+# train ten times as many steps: the corpus holds about 20 times the demonstrations' frames.
+BROAD_PROFILES = {
+    "quick": replace(PROFILES["quick"], steps=3000, max_frames=60_000),
+    "mini": replace(PROFILES["mini"], steps=15000, max_frames=150_000),
+    "paper": replace(PROFILES["paper"], steps=200_000, max_frames=1_000_000),
+}
+
+
+def profile_args(name: str, profile: str) -> TrainArgs:
+    """The training arguments of teacher `name` at `profile`."""
+    table = BROAD_PROFILES if name in BROAD_TEACHERS else PROFILES
+    if profile not in table:
+        raise UserError(f"unknown profile {profile!r}: expected one of {', '.join(table)}")
+    return table[profile]
+
+
 def mini_config(name: str, args: TrainArgs) -> MiniConfig:
     """The network shape of a mini teacher at these arguments."""
     objective = NAME_TO_OBJECTIVE[name]
@@ -106,13 +124,12 @@ def train_teacher(
     model.safetensors and config.json (default `DIR/teachers/<name>/`). `device` is cpu
     (default), cuda or auto (`bench.core.devices.resolve_device`); the weights are saved from the
     CPU and the device is recorded in config.json's `training.device`."""
-    if name not in MINI_TEACHERS:
+    if name not in OFFLINE_TEACHERS:
         raise UserError(
-            f"unknown mini teacher {name!r}: expected one of {', '.join(MINI_TEACHERS)}"
+            f"unknown offline teacher {name!r}: expected one of {', '.join(OFFLINE_TEACHERS)}"
         )
-    if args is None and profile not in PROFILES:
-        raise UserError(f"unknown profile {profile!r}: expected one of {', '.join(PROFILES)}")
-    args = args or PROFILES[profile]
+    corpus = corpus_identity(name, data_dir)
+    args = args or profile_args(name, profile)
     if threads:
         torch.set_num_threads(threads)
     out = Path(out) if out else mini_dir(data_dir, name)
@@ -149,6 +166,7 @@ def train_teacher(
         "stopped_by_time_limit": step < args.steps,
         "resumed_from_step": resumed_from,
         "device": device_label(str(dev)),
+        "corpus": corpus,
     }
     save_mini(out, name, cfg, objective.served, info)
     state_path.unlink(missing_ok=True)
@@ -159,6 +177,26 @@ def train_teacher(
             file=sys.stderr,
         )
     return out
+
+
+def corpus_identity(name: str, data_dir: str | Path) -> dict | None:
+    """What a broad teacher is pretrained on (the corpus's content hash, recipe and sizes), from
+    its meta.json; None for a mini teacher. A UserError when a broad teacher is pointed at
+    anything but a finished corpus."""
+    if name not in BROAD_TEACHERS:
+        return None
+    from bench.data.corpus import load_corpus
+
+    try:
+        meta = load_corpus(data_dir)
+    except UserError as err:
+        raise UserError(f"{name} is pretrained on a corpus, not on demonstrations: {err}") from None
+    return {
+        "corpus_hash": meta["dataset_hash"], "recipe_hash": meta["recipe_hash"],
+        "recipe": meta["recipe"], "profile": meta["profile"],
+        "excluded_suite_hash": meta["excluded_suite_hash"], "tasks": meta["tasks"],
+        "episodes": len(meta["episodes"]), "frames": meta["frames"]["total"],
+    }  # fmt: skip
 
 
 def _loop(objective, opt, bank, rng, args, cfg, dev, state_path, label, progress):

@@ -10,6 +10,9 @@ region. Each mini teacher pairs it with the parts its namesake's pretraining nee
   DINO + iBOT losses).
 - ``geom-mini``: image encoder + a dense depth head, supervised by the simulator's depth.
 
+``jepa-broad`` and ``dino-broad`` are the first two networks pretrained on a broad corpus of other
+tasks instead of the demonstrations.
+
 Only the encoder is served; the training parts live here too so that checkpoints load anywhere.
 """
 
@@ -25,7 +28,14 @@ from torch import nn
 
 from models.teachers.base import MissingWeightsError, TeacherAdapter, pool_tokens, to_float_images
 
-OBJECTIVES = {"jepa-mini": "jepa", "dino-mini": "dino", "geom-mini": "geom"}
+OBJECTIVES = {
+    "jepa-mini": "jepa",
+    "dino-mini": "dino",
+    "geom-mini": "geom",
+    # The same networks and objectives, pretrained on a broad corpus instead of the demos.
+    "jepa-broad": "jepa",
+    "dino-broad": "dino",
+}
 
 
 @dataclass
