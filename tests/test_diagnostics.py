@@ -112,3 +112,43 @@ def test_published_figures_sit_beside_their_stand_ins() -> None:
 def test_diagnose_needs_teachers(dataset: Path) -> None:
     with pytest.raises(UserError, match="--teachers"):
         diagnose([], dataset)
+
+
+def test_scene_readability_reads_a_visible_object_and_not_an_unseen_goal(tmp_path: Path) -> None:
+    import h5py
+
+    data = write_dataset(tmp_path / "poses", episodes_per_task=5, steps=60, seed=3)
+    rng = np.random.default_rng(0)
+    for path in episode_files(data):
+        with h5py.File(path, "r+") as f:
+            pos = f["ee_pos"][()]  # the square the third-person camera sees
+            quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(pos), 1))
+            f["privileged/obj_pose"] = np.concatenate([pos, quat], 1).astype(np.float32)
+            goal = np.tile(rng.uniform(-1, 1, 3), (len(pos), 1))  # drawn nowhere
+            f["privileged/goal_pose"] = np.concatenate([goal, quat], 1).astype(np.float32)
+    table = diagnose(["none"], data, tmp_path / "out", progress=False)
+    rows = table[table.probe == "scene_readability"].set_index("inputs")
+    assert list(rows.index) == ["T_t -> object position", "T_t -> goal position"]
+    # the square's x and y show in the pixels (its height barely does); the goal is drawn nowhere
+    assert rows.loc["T_t -> object position", "r2_test"] > 0.2
+    assert rows.loc["T_t -> goal position", "r2_test"] < 0.05
+    without = diagnose(["none"], write_dataset(tmp_path / "plain", 5, 60), tmp_path / "o2",
+                       progress=False)  # fmt: skip
+    assert "scene_readability" not in set(without.probe)
+    assert "record no object or goal pose" in (tmp_path / "o2" / "diagnostics.md").read_text()
+
+
+def test_field_invariance_of_a_real_dataset(quick_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "diag"
+    suite = Path(__file__).resolve().parents[1] / "suites" / "quick.yaml"
+    table = diagnose(["none"], quick_dataset, out, progress=False, suite=suite, scenes=2,
+                     warmup_steps=4)  # fmt: skip
+    assert set(table[table.probe == "scene_readability"].inputs) == {
+        "T_t -> object position", "T_t -> goal position"}  # fmt: skip
+    inv = pd.read_csv(out / "field_invariance.csv")
+    moved = inv[inv.metric == "normalised_distance"].set_index(["category", "condition"]).value
+    assert moved[("clean", "rerender")] < 1e-4  # the restore is exact
+    for category in ("camera", "light", "background"):
+        assert moved[(category, "mean")] > 0.01, category
+    assert (inv[inv.metric == "between_scene_distance"].value > 0).all()
+    assert "## Field invariance" in (out / "diagnostics.md").read_text()
