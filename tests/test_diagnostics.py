@@ -152,3 +152,4 @@ def test_field_invariance_of_a_real_dataset(quick_dataset: Path, tmp_path: Path)
         assert moved[(category, "mean")] > 0.01, category
     assert (inv[inv.metric == "between_scene_distance"].value > 0).all()
     assert "## Field invariance" in (out / "diagnostics.md").read_text()
+    assert (out / "field_invariance.png").stat().st_size > 0

@@ -535,6 +535,9 @@ def write_report(
         invariance.to_csv(tmp, index=False)
         tmp.replace(out / "field_invariance.csv")
         text += _invariance_markdown(invariance)
+        from bench.analysis.field_invariance import plot
+
+        plot(invariance, out / "field_invariance.png")
     tmp = out / "diagnostics.md.tmp"
     tmp.write_text(text)
     tmp.replace(out / "diagnostics.md")

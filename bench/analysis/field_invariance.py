@@ -128,3 +128,31 @@ def field_rows(name: str, views: list[View], fields: np.ndarray) -> list[dict]:
     for r in rows:
         r["analysis"] = ANALYSIS
     return rows
+
+
+def plot(invariance: Any, path: Any) -> None:
+    """Grouped bars: the normalised distance per level (x) and teacher (bars), log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bench.report.plots import save_figure
+
+    moved = invariance[(invariance["metric"] == "normalised_distance")
+                       & (invariance["condition"].str.startswith("L"))]  # fmt: skip
+    levels = list(dict.fromkeys(zip(moved["category"], moved["condition"], strict=True)))
+    teachers = list(dict.fromkeys(moved["policy"]))
+    fig, ax = plt.subplots(figsize=(1.1 * len(levels) + 2, 3.4))
+    width = 0.8 / max(1, len(teachers))
+    for i, teacher in enumerate(teachers):
+        mine = moved[moved["policy"] == teacher].set_index(["category", "condition"])["value"]
+        xs = np.arange(len(levels)) + (i - (len(teachers) - 1) / 2) * width
+        ax.bar(xs, [mine.get(level, np.nan) for level in levels], width, label=teacher)
+    ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(levels)), [f"{c} {lv}" for c, lv in levels], fontsize=8)
+    ax.set_ylabel("field distance / between scenes")
+    ax.legend(fontsize=7, ncol=min(5, len(teachers)))
+    ax.set_title("Teacher field under the suite's levels (1 = another scene)", fontsize=9)
+    save_figure(fig, path)
