@@ -93,3 +93,36 @@ def test_the_corpus_recipe_is_chained_into_every_key_that_uses_a_broad_teacher(
     for slot in ("collect", "train/teacher_none/s0", "eval/teacher_none/s0"):
         assert after[slot] == before[slot], slot
     assert "corpus" not in by_slot(graph_of(tmp_path))  # no broad teacher, no corpus
+
+
+def test_shipped_broad_teacher_grid_plans_the_report_teacher_rows(tmp_path: Path) -> None:
+    """The broad default, teacher none, the broad DINOv2 stand-in and the own-demo default on
+    suites/quick_push.yaml, six seeds each at quick, planned with the harness's own backend; the
+    table's verdicts read the default as the report's V-JEPA 2 default."""
+    from bench.orchestrate.grid import load_grid
+    from bench.orchestrate.jobs import Layout, PlanSettings, build_graph
+    from bench.orchestrate.runners import HarnessBackend
+    from bench.report.reference import published_row_name
+
+    repo = Path(__file__).resolve().parents[1]
+    grid = load_grid(repo / "suites" / "ablations" / "broad_teachers.yaml")
+    rows = {r.name: r for r in grid.selected_rows("quick")}
+    assert set(rows) == {"default", "teacher_none", "teacher_dino-broad", "teacher_jepa-mini"}
+    assert rows["default"].teacher == "jepa-broad" and len(grid.seeds_for("quick")) == 6
+    assert {r.name: r.config for r in rows.values() if r.name != "default"} == {
+        name: {**rows["default"].config, "teacher": teacher}
+        for name, teacher in (("teacher_none", "none"), ("teacher_dino-broad", "dino-broad"),
+                              ("teacher_jepa-mini", "jepa-mini"))}  # fmt: skip
+    assert Path(grid.suite).name == "quick_push.yaml"
+    reported = {name: row.report_row or published_row_name(name) for name, row in rows.items()}
+    assert reported == {"default": "default", "teacher_none": "teacher_none",
+                        "teacher_dino-broad": "teacher_dinov2",
+                        "teacher_jepa-mini": "default"}  # fmt: skip
+    layout = Layout(tmp_path / "w", tmp_path / "r")
+    graph = build_graph(PlanSettings(grid, "quick", repo / grid.suite, layout), HarnessBackend())
+    kinds = [job.kind for job in graph.jobs.values()]
+    assert kinds.count("corpus") == 1 and kinds.count("teacher") == 3
+    assert kinds.count("train") == 24 and kinds.count("eval") == 24
+    evals = [job for job in graph.jobs.values() if job.kind == "eval"]
+    assert {job.params["config"]["teacher"] for job in evals} == {
+        "jepa-broad", "none", "dino-broad", "jepa-mini"}  # fmt: skip

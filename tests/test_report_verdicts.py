@@ -147,3 +147,30 @@ def test_the_teacher_rows_and_the_image_size_limit_the_reading(tmp_path):
     assert "not the report's claim about pretrained V-JEPA2" in line(
         frame, "teacher_none", "Total")["limits"]  # fmt: skip
     assert "images of 64 × 64 px (the suite's cameras)" in table_limits(table)
+
+
+def test_a_broad_default_stands_for_the_report_default_and_rows_keep_their_report_row(tmp_path):
+    """Rows as suites/ablations/broad_teachers.yaml writes them: each evaluation records its
+    teacher and report_row; a recorded report_row wins over the name, the own-demo default maps
+    to no verdict row, and the limits name the broad default's teacher."""
+    store = Store(tmp_path / "results")
+    rows = {  # name -> (axis, teacher, report_row, in-domain successes per seed)
+        "default": ("default", "jepa-broad", None, (18, 19, 18)),
+        "teacher_none": ("teacher", "none", None, (4, 5, 3)),
+        "dino_corpus": ("teacher", "dino-broad", "teacher_dinov2", (17, 18, 16)),
+        "teacher_jepa-mini": ("teacher", "jepa-mini", None, (15, 16, 14)),
+    }
+    for name, (axis, teacher, report_row, successes) in rows.items():
+        for seed, k in enumerate(successes):
+            config = {"axis": axis, "row": name, "seed": seed, "teacher": teacher,
+                      "report_row": report_row}  # fmt: skip
+            run_id = store.ensure_run(name, config, "expert", None, "suite-s", "commit-a")
+            store.record_episodes(run_id, records(cells(k, k)))
+            store.set_status(run_id, "done")
+    table = build_table(store)
+    verdicts = verdict_frame(table)
+    ran = verdicts.dropna(subset=["row"]).groupby("report_row")["row"].first().to_dict()
+    assert ran == {"teacher_none": "teacher_none", "teacher_dinov2": "dino_corpus"}
+    none_limits = verdicts.loc[verdicts["row"] == "teacher_none", "limits"].iloc[0]
+    assert "`jepa-broad` (pretrained on a corpus of the other built-in tasks" in none_limits
+    assert any("default's teacher is the offline `jepa-broad`" in x for x in table_limits(table))
