@@ -41,15 +41,20 @@ about 1e-4 at 3 v 3 seeds, the worst case, against a simulation of a million dra
 # -- multiplicity --------------------------------------------------------------------------------
 
 
+def _tested_in_order(
+    p_values: np.ndarray | list[float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The p-values as floats, an all-NaN output of their shape, and the indices of the finite
+    ones (the family tested) from the smallest p up."""
+    p = np.asarray(p_values, dtype=float)
+    tested = np.flatnonzero(np.isfinite(p))
+    return p, np.full(p.shape, np.nan), tested[np.argsort(p[tested], kind="stable")]
+
+
 def holm(p_values: np.ndarray | list[float]) -> np.ndarray:
     """Holm's step-down adjusted p-values of one family (NaN entries are not tested and stay
     NaN): the i-th smallest of m p-values times (m - i + 1), made monotone, capped at 1."""
-    p = np.asarray(p_values, dtype=float)
-    out = np.full(p.shape, np.nan)
-    tested = np.flatnonzero(np.isfinite(p))
-    if not len(tested):
-        return out
-    order = tested[np.argsort(p[tested], kind="stable")]
+    p, out, order = _tested_in_order(p_values)
     m = len(order)
     scaled = p[order] * (m - np.arange(m))
     out[order] = np.minimum(np.maximum.accumulate(scaled), 1.0)
@@ -59,12 +64,7 @@ def holm(p_values: np.ndarray | list[float]) -> np.ndarray:
 def benjamini_hochberg(p_values: np.ndarray | list[float]) -> np.ndarray:
     """Benjamini–Hochberg adjusted p-values (q-values) of one family (NaN entries stay NaN): the
     i-th smallest of m p-values times m / i, made monotone from the largest down, capped at 1."""
-    p = np.asarray(p_values, dtype=float)
-    out = np.full(p.shape, np.nan)
-    tested = np.flatnonzero(np.isfinite(p))
-    if not len(tested):
-        return out
-    order = tested[np.argsort(p[tested], kind="stable")]
+    p, out, order = _tested_in_order(p_values)
     m = len(order)
     scaled = p[order] * m / np.arange(1, m + 1)
     out[order] = np.minimum(np.minimum.accumulate(scaled[::-1])[::-1], 1.0)
