@@ -32,6 +32,8 @@ class _Rec:
         self.proprio = [rng.random(18).astype(np.float32) for _ in range(3)]
         self.ee_pos = [rng.random(3).astype(np.float32) for _ in range(3)]
         self.actions = [rng.random(4).astype(np.float32) for _ in range(3)]
+        self.poses = {"obj_pose": [rng.random(7).astype(np.float32) for _ in range(3)],
+                      "goal_pose": []}  # fmt: skip
 
 
 def demos(folder: Path, seeds: range, changed: int | None = None) -> Path:
