@@ -174,7 +174,9 @@ def _run_collect(p: dict[str, Any]) -> dict[str, Any]:
 def _run_corpus(p: dict[str, Any]) -> dict[str, Any]:
     from bench.data.corpus import collect_corpus
 
-    collect_corpus(Path(p["out_dir"]), p["profile"], Path(p["suite"]), progress=True)
+    # One rasteriser thread: the job holds one core of the run's (`Job.cpus`).
+    collect_corpus(Path(p["out_dir"]), p["profile"], Path(p["suite"]), render_threads=1,
+                   progress=True)  # fmt: skip
     return {"path": p["out_dir"]}
 
 
